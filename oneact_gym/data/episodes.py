@@ -1,0 +1,255 @@
+"""The on-disk dataset: one HDF5 file per accepted episode, ACT-compatible keys.
+
+Layout of ``DIR/episode_<i>.hdf5`` (``T`` control steps, one row per step)::
+
+    /observations/qpos          (T, 4)  float32  EE x, y, z [m] + finger width [m]
+    /observations/scene         (T, S)  float32  object/goal positions [m] (privileged)
+    /observations/images/<cam>  (T, H, W, 3) uint8, chunked + gzip compressed (pixel datasets)
+    /action                     (T, 4)  float32  commanded absolute EE target [m] + width [m]
+    attrs: task, seed, success, demo_hash, version, attempt, control_period_s, final_error_m
+
+``DIR/meta.json`` describes the whole set (task, cameras, image size, control period, demo
+source, counts). Each episode is written to a temporary name in the same folder and renamed into
+place (``os.replace`` is atomic on POSIX), so a killed run leaves only complete episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+__all__ = [
+    "DATASET_VERSION",
+    "DatasetError",
+    "Episode",
+    "episode_path",
+    "list_episodes",
+    "read_episode",
+    "write_episode",
+    "read_meta",
+    "write_meta",
+    "validate_dataset",
+]
+
+DATASET_VERSION = 1
+_EPISODE_RE = re.compile(r"^episode_(\d+)\.hdf5$")
+
+
+class DatasetError(ValueError):
+    """A dataset file or folder is missing, malformed or inconsistent."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One recorded episode in memory.
+
+    Attributes:
+        qpos: (T, 4) float32, EE position [m] and finger width [m] at each step.
+        action: (T, 4) float32, commanded absolute EE target [m] and gripper width [m].
+        scene: (T, S) float32, positions of objects and goals [m].
+        images: camera name -> (T, H, W, 3) uint8; empty for state-only datasets.
+        attrs: file attributes (task, seed, success, demo_hash, version, ...).
+    """
+
+    qpos: np.ndarray
+    action: np.ndarray
+    scene: np.ndarray
+    images: Mapping[str, np.ndarray] = field(default_factory=dict)
+    attrs: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        t = len(self.qpos)
+        if t < 1:
+            raise DatasetError("episode has no steps")
+        if self.qpos.ndim != 2 or self.qpos.shape[1] != 4:
+            raise DatasetError(f"qpos must be (T, 4), got {self.qpos.shape}")
+        if self.action.shape != (t, 4):
+            raise DatasetError(f"action must be ({t}, 4) like qpos, got {self.action.shape}")
+        if self.scene.ndim != 2 or len(self.scene) != t:
+            raise DatasetError(f"scene must be ({t}, S), got {self.scene.shape}")
+        for cam, img in self.images.items():
+            if img.dtype != np.uint8 or img.ndim != 4 or img.shape[0] != t or img.shape[3] != 3:
+                raise DatasetError(
+                    f"images/{cam} must be uint8 ({t}, H, W, 3), got {img.dtype} {img.shape}"
+                )
+        for name in ("qpos", "action", "scene"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise DatasetError(f"{name} contains NaN or inf")
+
+    def __len__(self) -> int:
+        return len(self.qpos)
+
+
+def episode_path(directory: str | os.PathLike, index: int) -> Path:
+    """Path of episode ``index`` inside ``directory`` (``episode_<index>.hdf5``)."""
+    return Path(directory) / f"episode_{index}.hdf5"
+
+
+def list_episodes(directory: str | os.PathLike) -> list[Path]:
+    """Complete episode files in ``directory``, sorted by index (temporary files are skipped)."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise DatasetError(f"{directory}: not a dataset folder (it does not exist)")
+    found = []
+    for p in directory.iterdir():
+        m = _EPISODE_RE.match(p.name)
+        if m:
+            found.append((int(m.group(1)), p))
+    return [p for _, p in sorted(found)]
+
+
+def write_episode(
+    directory: str | os.PathLike,
+    index: int,
+    episode: Episode,
+    compression_level: int = 4,
+) -> Path:
+    """Write ``episode`` atomically as ``directory/episode_<index>.hdf5``.
+
+    The file is written under a temporary name in the same folder, flushed, fsync'ed and renamed
+    into place, so readers (and a resumed run) only ever see complete files.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    final = episode_path(directory, index)
+    fd, tmp = tempfile.mkstemp(prefix=f".episode_{index}.", suffix=".tmp", dir=directory)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            obs = f.create_group("observations")
+            obs.create_dataset("qpos", data=episode.qpos.astype(np.float32))
+            obs.create_dataset("scene", data=episode.scene.astype(np.float32))
+            if episode.images:
+                grp = obs.create_group("images")
+                for cam, img in episode.images.items():
+                    grp.create_dataset(
+                        cam,
+                        data=img,
+                        chunks=(1, *img.shape[1:]),
+                        compression="gzip",
+                        compression_opts=compression_level,
+                    )
+            f.create_dataset("action", data=episode.action.astype(np.float32))
+            for key, value in episode.attrs.items():
+                f.attrs[key] = value
+            f.attrs.setdefault("version", DATASET_VERSION)
+            f.flush()
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, final)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return final
+
+
+def read_episode(path: str | os.PathLike, load_images: bool = True) -> Episode:
+    """Read one episode file; raises :class:`DatasetError` naming the path and the problem."""
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            for key in ("observations/qpos", "observations/scene", "action"):
+                if key not in f:
+                    raise DatasetError(f"{path}: missing dataset /{key}")
+            images: dict[str, np.ndarray] = {}
+            if load_images and "observations/images" in f:
+                for cam in f["observations/images"]:
+                    images[cam] = f["observations/images"][cam][()]
+            attrs = {k: _py(v) for k, v in f.attrs.items()}
+            version = attrs.get("version", None)
+            if version is None or int(version) > DATASET_VERSION:
+                raise DatasetError(
+                    f"{path}: dataset version {version!r} is not supported "
+                    f"(this oneact-gym reads version <= {DATASET_VERSION})"
+                )
+            return Episode(
+                qpos=f["observations/qpos"][()],
+                action=f["action"][()],
+                scene=f["observations/scene"][()],
+                images=images,
+                attrs=attrs,
+            )
+    except DatasetError as exc:
+        if str(path) in str(exc):
+            raise
+        raise DatasetError(f"{path}: {exc}") from exc
+    except (OSError, KeyError) as exc:
+        raise DatasetError(f"{path}: not a readable HDF5 episode ({exc})") from exc
+
+
+def _py(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, bytes):
+        return value.decode()
+    return value
+
+
+def write_meta(directory: str | os.PathLike, meta: Mapping[str, Any]) -> Path:
+    """Write ``meta.json`` atomically."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    final = directory / "meta.json"
+    tmp = directory / ".meta.json.tmp"
+    tmp.write_text(json.dumps(dict(meta), indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, final)
+    return final
+
+
+def read_meta(directory: str | os.PathLike) -> dict[str, Any]:
+    """Read ``meta.json`` of a dataset folder."""
+    path = Path(directory) / "meta.json"
+    if not path.exists():
+        raise DatasetError(f"{path}: missing (is {directory} a oneact-gym dataset folder?)")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{path}: not valid JSON ({exc})") from exc
+
+
+def validate_dataset(directory: str | os.PathLike) -> tuple[int, str | None]:
+    """Check every episode file of a dataset folder.
+
+    Returns:
+        ``(n_valid, problem)``: the number of valid episodes and ``None``, or the count up to the
+        first problem and a one-line description of it that names the offending path.
+    """
+    directory = Path(directory)
+    try:
+        meta = read_meta(directory)
+        files = list_episodes(directory)
+    except DatasetError as exc:
+        return 0, str(exc)
+    if not files:
+        return 0, f"{directory}: no episode_<i>.hdf5 files"
+    cams = list(meta.get("cameras", []))
+    n = 0
+    for expected, path in enumerate(files):
+        if path.name != f"episode_{expected}.hdf5":
+            return n, f"{directory / f'episode_{expected}.hdf5'}: missing (episode indices skip)"
+        try:
+            ep = read_episode(path)
+        except DatasetError as exc:
+            return n, str(exc)
+        missing = [c for c in cams if c not in ep.images]
+        if missing:
+            return n, f"{path}: missing camera images {missing} listed in meta.json"
+        if meta.get("task") and ep.attrs.get("task") != meta["task"]:
+            return n, f"{path}: task {ep.attrs.get('task')!r} but meta.json says {meta['task']!r}"
+        if not bool(ep.attrs.get("success", False)):
+            return n, f"{path}: episode is not marked successful"
+        n += 1
+    expected_n = meta.get("n_episodes")
+    if expected_n is not None and expected_n != n:
+        return n, f"{directory}/meta.json: says n_episodes={expected_n} but {n} files are valid"
+    return n, None

@@ -1,0 +1,134 @@
+"""The two simulated cameras of the paper: one on the end effector, one isometric corner view.
+
+Images come from PyBullet's ``getCameraImage`` in DIRECT mode, with either the CPU "tiny"
+renderer or the EGL plugin (``renderer="egl"``; on a machine without a GPU it runs through Mesa's
+llvmpipe). Both are headless. See ``docs/envs.md`` for the measured cost of each.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+__all__ = ["CAMERA_NAMES", "CameraSpec", "CAMERAS", "Renderer"]
+
+CAMERA_NAMES = ("wrist", "iso")
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A pinhole camera.
+
+    Attributes:
+        name: camera key in ``obs["pixels"]``.
+        mounted: True for a camera that moves with the end effector.
+        eye: camera position [m]; EE-relative when ``mounted``.
+        target: point looked at [m]; EE-relative when ``mounted``.
+        up: up vector of the image.
+        fov_deg: vertical field of view in degrees.
+        near: near clipping plane [m].
+        far: far clipping plane [m].
+    """
+
+    name: str
+    mounted: bool
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    up: tuple[float, float, float]
+    fov_deg: float
+    near: float = 0.01
+    far: float = 3.0
+
+
+# The wrist camera sits behind and above the fingers, looking down past them (the hand keeps a
+# fixed orientation in these tasks, so an EE-relative offset is a hand-mounted camera). The iso
+# camera looks at the workspace centre from the far corner of the table, as in the paper's figure.
+CAMERAS: dict[str, CameraSpec] = {
+    "wrist": CameraSpec(
+        name="wrist",
+        mounted=True,
+        eye=(-0.06, 0.0, 0.10),
+        target=(0.06, 0.0, -0.10),
+        up=(1.0, 0.0, 0.0),
+        fov_deg=75.0,
+    ),
+    "iso": CameraSpec(
+        name="iso",
+        mounted=False,
+        eye=(0.55, 0.55, 0.55),
+        target=(-0.05, 0.0, 0.0),
+        up=(0.0, 0.0, 1.0),
+        fov_deg=45.0,
+    ),
+}
+
+
+class Renderer:
+    """Renders :data:`CAMERAS` for one PyBullet client.
+
+    Args:
+        client: a ``pybullet_utils.bullet_client.BulletClient``.
+        image_size: square image side in pixels.
+        backend: ``"tiny"`` (CPU TinyRenderer) or ``"egl"`` (the pybullet EGL plugin).
+    """
+
+    def __init__(self, client, image_size: int, backend: str = "tiny") -> None:
+        if backend not in ("tiny", "egl"):
+            raise ValueError(f"renderer must be 'tiny' or 'egl', got {backend!r}")
+        if not isinstance(image_size, int | np.integer) or not 16 <= image_size <= 1024:
+            raise ValueError(f"image_size must be an int in [16, 1024] pixels, got {image_size!r}")
+        self.client = client
+        self.image_size = int(image_size)
+        self.backend = backend
+        self._plugin = None
+        if backend == "egl":
+            spec = importlib.util.find_spec("eglRenderer")
+            if spec is None or spec.origin is None:
+                raise ImportError("pybullet's eglRenderer module is missing: use renderer='tiny'")
+            self._plugin = client.loadPlugin(spec.origin, "_eglRendererPlugin")
+            if self._plugin < 0:
+                raise RuntimeError("pybullet could not load the EGL renderer: use renderer='tiny'")
+        self._flag = p.ER_BULLET_HARDWARE_OPENGL if backend == "egl" else p.ER_TINY_RENDERER
+        self._proj = {
+            name: client.computeProjectionMatrixFOV(spec.fov_deg, 1.0, spec.near, spec.far)
+            for name, spec in CAMERAS.items()
+        }
+        self._fixed_view = {
+            name: client.computeViewMatrix(spec.eye, spec.target, spec.up)
+            for name, spec in CAMERAS.items()
+            if not spec.mounted
+        }
+
+    def render(self, name: str, ee_position: np.ndarray) -> np.ndarray:
+        """One ``(image_size, image_size, 3)`` uint8 RGB image from camera ``name``."""
+        spec = CAMERAS[name]
+        if spec.mounted:
+            ee = np.asarray(ee_position, dtype=np.float64)
+            view = self.client.computeViewMatrix(
+                (ee + spec.eye).tolist(), (ee + spec.target).tolist(), spec.up
+            )
+        else:
+            view = self._fixed_view[name]
+        _, _, rgba, _, _ = self.client.getCameraImage(
+            self.image_size,
+            self.image_size,
+            viewMatrix=view,
+            projectionMatrix=self._proj[name],
+            shadow=0,
+            renderer=self._flag,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+        )
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(self.image_size, self.image_size, 4)
+        return np.ascontiguousarray(rgba[..., :3])
+
+    def close(self) -> None:
+        """Unload the EGL plugin if one was loaded."""
+        if self._plugin is not None and self._plugin >= 0:
+            try:
+                self.client.unloadPlugin(self._plugin)
+            except Exception:  # noqa: BLE001 - the client may already be gone
+                pass
+            self._plugin = None

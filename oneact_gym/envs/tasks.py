@@ -1,0 +1,425 @@
+"""Panda manipulation tasks with absolute end-effector targets and two cameras.
+
+Built on panda-gym's PyBullet simulator, its Panda robot and its task classes. What we change,
+following the paper and its published code:
+
+* the gripper is always enabled (push becomes the paper's planar pick-and-place);
+* the action is an absolute target ``[x, y, z, gripper_width]`` in metres, turned into
+  panda-gym's normalised displacement command by :class:`~oneact_gym.envs.controller.
+  ProportionalController` inside ``step``;
+* observations are a ``Dict`` with the EE state, the privileged scene and camera images;
+* success uses the paper's thresholds (5 cm push / pick-and-place, 4 cm per block for stack);
+* scenes whose bodies overlap are re-drawn (see :data:`MIN_SEPARATION_M`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import RecordConstructorArgs
+
+from oneact_gym.envs.cameras import CAMERA_NAMES, Renderer
+from oneact_gym.envs.controller import DEFAULT_K_GRIP, DEFAULT_K_POS, ProportionalController
+
+__all__ = [
+    "TASKS",
+    "TaskSpec",
+    "OneActTaskEnv",
+    "WORKSPACE_LOW",
+    "WORKSPACE_HIGH",
+    "MIN_SEPARATION_M",
+    "OBS_MODES",
+]
+
+#: Absolute action bounds ``[x, y, z, width]`` in metres (robot base at x = -0.6 m).
+WORKSPACE_LOW = np.array([-0.35, -0.35, 0.0, 0.0], dtype=np.float32)
+WORKSPACE_HIGH = np.array([0.35, 0.35, 0.45, 0.08], dtype=np.float32)
+#: Bodies (objects and goals) closer than this in xy are re-sampled, so every scene is a real
+#: task and every warp segment has non-zero length.
+MIN_SEPARATION_M = 0.08
+OBS_MODES = ("state", "pixels", "both")
+_OPEN_WIDTH_M = 0.08
+_BLOCK_M = 0.04
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Static facts about one task.
+
+    Attributes:
+        name: task key ("push", "pick_and_place", "stack").
+        bodies: anchor bodies in demo order (the warp maps onto their live positions).
+        objects: movable blocks; ``goals[i]`` is the goal of ``objects[i]``.
+        goals: goal markers (ghost bodies).
+        success_threshold_m: evaluation success distance per block [m] (the paper's).
+        record_steps: replay length used when recording augmented demos [control steps].
+        max_episode_steps: default evaluation horizon (twice the recording length).
+    """
+
+    name: str
+    bodies: tuple[str, ...]
+    objects: tuple[str, ...]
+    goals: tuple[str, ...]
+    success_threshold_m: float
+    record_steps: int
+    max_episode_steps: int
+
+
+TASKS: dict[str, TaskSpec] = {
+    "push": TaskSpec("push", ("object", "target"), ("object",), ("target",), 0.05, 50, 100),
+    "pick_and_place": TaskSpec(
+        "pick_and_place", ("object", "target"), ("object",), ("target",), 0.05, 50, 100
+    ),
+    "stack": TaskSpec(
+        "stack",
+        ("object1", "target1", "object2", "target2"),
+        ("object1", "object2"),
+        ("target1", "target2"),
+        0.04,
+        100,
+        200,
+    ),
+}
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Silence PyBullet's C-level banner (``argv[0]=...``) printed on connect."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), fd)
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
+def _make_task(name: str, sim):
+    from panda_gym.envs.tasks.pick_and_place import PickAndPlace
+    from panda_gym.envs.tasks.push import Push
+    from panda_gym.envs.tasks.stack import Stack
+
+    if name == "push":
+        return Push(sim, reward_type="sparse")
+    if name == "pick_and_place":
+        return PickAndPlace(sim, reward_type="sparse")
+    return Stack(sim, reward_type="sparse")
+
+
+class OneActTaskEnv(gym.Env, RecordConstructorArgs):
+    """A Panda task with absolute EE-target actions, an EE camera and an isometric camera.
+
+    Args:
+        task: "push", "pick_and_place" or "stack".
+        obs_mode: "state" (``state`` + ``scene``), "pixels" (``state`` + ``pixels``) or
+            "both" (all three keys).
+        image_size: side of the square camera images [px].
+        cameras: camera names to render, a subset of ``("wrist", "iso")``.
+        k_pos: proportional position gain [1/m] (15 as recorded by the paper; 20 at evaluation).
+        k_grip: proportional gripper gain [1/m].
+        terminate_on_success: end the episode at the first successful step.
+        success_threshold: success distance per block [m]; ``None`` uses the paper's.
+        renderer: "tiny" (CPU) or "egl" (PyBullet's EGL plugin).
+        render_mode: ``None`` or "rgb_array" (``render()`` returns the iso view at
+            ``render_size``).
+        render_size: side of ``render()`` images [px].
+
+    Observation ``Dict``:
+        ``state``: (4,) float32, EE x, y, z [m] and finger width [m].
+        ``scene``: (3 * n_bodies,) float32, live positions of ``TaskSpec.bodies`` [m].
+        ``pixels``: ``Dict`` of (image_size, image_size, 3) uint8 images per camera.
+
+    Action: (4,) float32 absolute target ``[x, y, z, width]`` [m], clipped to
+    :data:`WORKSPACE_LOW` .. :data:`WORKSPACE_HIGH`.
+
+    ``reset(options={"object": xyz, "target": xyz})`` places bodies explicitly (any subset of
+    ``TaskSpec.bodies``); the rest are sampled.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(
+        self,
+        task: str = "push",
+        obs_mode: str = "state",
+        image_size: int = 96,
+        cameras: Sequence[str] = CAMERA_NAMES,
+        k_pos: float = DEFAULT_K_POS,
+        k_grip: float = DEFAULT_K_GRIP,
+        terminate_on_success: bool = True,
+        success_threshold: float | None = None,
+        renderer: str = "tiny",
+        render_mode: str | None = None,
+        render_size: int = 240,
+    ) -> None:
+        RecordConstructorArgs.__init__(
+            self,
+            task=task,
+            obs_mode=obs_mode,
+            image_size=image_size,
+            cameras=tuple(cameras),
+            k_pos=k_pos,
+            k_grip=k_grip,
+            terminate_on_success=terminate_on_success,
+            success_threshold=success_threshold,
+            renderer=renderer,
+            render_mode=render_mode,
+            render_size=render_size,
+        )
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}: choose one of {sorted(TASKS)}")
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {obs_mode!r}")
+        cameras = tuple(cameras)
+        unknown = [c for c in cameras if c not in CAMERA_NAMES]
+        if unknown:
+            raise ValueError(f"unknown cameras {unknown}: choose from {CAMERA_NAMES}")
+        if len(set(cameras)) != len(cameras):
+            raise ValueError(f"cameras lists a camera twice: {cameras}")
+        if obs_mode != "state" and not cameras:
+            raise ValueError(
+                f"obs_mode={obs_mode!r} needs at least one camera: pass cameras=('wrist', 'iso') "
+                "or use obs_mode='state'"
+            )
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if success_threshold is not None and not success_threshold > 0:
+            raise ValueError(f"success_threshold must be > 0 metres, got {success_threshold!r}")
+        self.spec_task = TASKS[task]
+        self.task_name = task
+        self.obs_mode = obs_mode
+        self.cameras = cameras if obs_mode != "state" else ()
+        self.image_size = int(image_size)
+        self.controller = ProportionalController(k_pos=k_pos, k_grip=k_grip)
+        self.terminate_on_success = bool(terminate_on_success)
+        self.success_threshold = float(
+            success_threshold
+            if success_threshold is not None
+            else self.spec_task.success_threshold_m
+        )
+        self.render_mode = render_mode
+        self.render_size = int(render_size)
+
+        from panda_gym.envs.robots.panda import Panda
+        from panda_gym.pybullet import PyBullet
+
+        with _quiet_stdout():
+            self.sim = PyBullet(render_mode="rgb_array", renderer="Tiny")
+        self.robot = Panda(
+            self.sim,
+            block_gripper=False,
+            base_position=np.array([-0.6, 0.0, 0.0]),
+            control_type="ee",
+        )
+        self.task = _make_task(task, self.sim)
+        self._renderer = Renderer(self.sim.physics_client, self.image_size, renderer)
+        self._render_renderer: Renderer | None = None
+        self._renderer_backend = renderer
+        self._neutral = self.robot.neutral_joint_values.copy()
+        self._neutral[7:] = _OPEN_WIDTH_M / 2
+
+        n_scene = 3 * len(self.spec_task.bodies)
+        obs_spaces: dict[str, spaces.Space] = {
+            "state": spaces.Box(-10.0, 10.0, shape=(4,), dtype=np.float32),
+        }
+        if obs_mode in ("state", "both"):
+            obs_spaces["scene"] = spaces.Box(-10.0, 10.0, shape=(n_scene,), dtype=np.float32)
+        if obs_mode in ("pixels", "both"):
+            obs_spaces["pixels"] = spaces.Dict(
+                {
+                    cam: spaces.Box(
+                        0, 255, shape=(self.image_size, self.image_size, 3), dtype=np.uint8
+                    )
+                    for cam in self.cameras
+                }
+            )
+        self.observation_space = spaces.Dict(obs_spaces)
+        self.action_space = spaces.Box(
+            WORKSPACE_LOW.copy(), WORKSPACE_HIGH.copy(), dtype=np.float32
+        )
+        self._last_target = np.concatenate([self.robot.get_ee_position(), [_OPEN_WIDTH_M]])
+        # Every reset starts from this snapshot (velocities, contacts and solver warm-start
+        # included), so that a scene depends on the seed alone and not on the previous episode.
+        self._initial_state = self.sim.save_state()
+
+    # ------------------------------------------------------------------ scene
+    def body_positions(self) -> dict[str, np.ndarray]:
+        """Live positions [m] of ``ee`` and every body in ``TaskSpec.bodies`` (warp anchors)."""
+        out = {"ee": np.asarray(self.robot.get_ee_position(), dtype=np.float64)}
+        for body in self.spec_task.bodies:
+            out[body] = np.asarray(self.sim.get_base_position(body), dtype=np.float64)
+        return out
+
+    def finger_width(self) -> float:
+        """Current distance between the fingers [m]."""
+        return float(self.robot.get_fingers_width())
+
+    def goal_distances(self) -> np.ndarray:
+        """Distance [m] of each object to its goal, in ``TaskSpec.objects`` order."""
+        return np.array(
+            [
+                np.linalg.norm(
+                    np.asarray(self.sim.get_base_position(o))
+                    - np.asarray(self.sim.get_base_position(g))
+                )
+                for o, g in zip(self.spec_task.objects, self.spec_task.goals, strict=True)
+            ]
+        )
+
+    def is_success(self, threshold: float | None = None) -> bool:
+        """Every object within ``threshold`` metres (default: the env's) of its goal."""
+        thr = self.success_threshold if threshold is None else float(threshold)
+        return bool(np.all(self.goal_distances() < thr))
+
+    def _sample_scene(self) -> dict[str, np.ndarray]:
+        spec = self.spec_task
+        t = self.task
+        rng = self.np_random
+        for _ in range(1000):
+            if spec.name == "stack":
+                noise_g = rng.uniform(t.goal_range_low, t.goal_range_high)
+                pos = {
+                    "target1": np.array([0.0, 0.0, _BLOCK_M / 2]) + noise_g,
+                    "target2": np.array([0.0, 0.0, 3 * _BLOCK_M / 2]) + noise_g,
+                    # panda-gym drops object2 from 6 cm; we put it on the table so the scene is
+                    # at rest when the anchors are read.
+                    "object1": np.array([0.0, 0.0, _BLOCK_M / 2])
+                    + rng.uniform(t.obj_range_low, t.obj_range_high),
+                    "object2": np.array([0.0, 0.0, _BLOCK_M / 2])
+                    + rng.uniform(t.obj_range_low, t.obj_range_high),
+                }
+                pairs = [("object1", "object2"), ("object1", "target1"), ("object2", "target1")]
+            else:
+                pos = {"target": t._sample_goal(), "object": t._sample_object()}
+                pairs = [("object", "target")]
+            if all(np.linalg.norm(pos[a][:2] - pos[b][:2]) >= MIN_SEPARATION_M for a, b in pairs):
+                return pos
+        raise RuntimeError("could not sample a scene with separated bodies")  # pragma: no cover
+
+    def _place(self, positions: Mapping[str, np.ndarray]) -> None:
+        quat = np.array([0.0, 0.0, 0.0, 1.0])
+        # Move every body out of contact and run collision detection first: that drops the
+        # contact manifolds (and their warm-start impulses) left by the previous episode, which
+        # restoreState does not clear and which otherwise make the first steps differ by ~1e-6 m.
+        for i, body in enumerate(self.spec_task.bodies):
+            self.sim.set_base_pose(body, np.array([10.0 + i, 10.0, 10.0]), quat)
+        self.sim.physics_client.performCollisionDetection()
+        for body, xyz in positions.items():
+            self.sim.set_base_pose(body, np.asarray(xyz, dtype=np.float64), quat)
+        if self.spec_task.name == "stack":
+            self.task.goal = np.concatenate([positions["target1"], positions["target2"]])
+        else:
+            self.task.goal = np.asarray(positions["target"], dtype=np.float64)
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Reset robot and scene. ``options`` may place bodies: ``{"object": [x, y, z], ...}``."""
+        super().reset(seed=seed)
+        self.task.np_random = self.np_random
+        positions = self._sample_scene()
+        if options:
+            unknown = [k for k in options if k not in self.spec_task.bodies]
+            if unknown:
+                raise ValueError(
+                    f"reset options {unknown} are not bodies of task {self.task_name!r}: "
+                    f"use {list(self.spec_task.bodies)}"
+                )
+            for body, xyz in options.items():
+                xyz = np.asarray(xyz, dtype=np.float64)
+                if xyz.shape != (3,) or not np.all(np.isfinite(xyz)):
+                    raise ValueError(f"reset option {body!r} must be a finite [x, y, z] in metres")
+                positions[body] = xyz
+        with self.sim.no_rendering():
+            self.sim.restore_state(self._initial_state)
+            self.robot.set_joint_angles(self._neutral)
+            self.robot.control_joints(target_angles=self._neutral)
+            self._place(positions)
+            # Let contacts settle before anyone reads the scene (anchors, first observation).
+            self.sim.step()
+        self._last_target = np.concatenate([self.robot.get_ee_position(), [self.finger_width()]])
+        return self._get_obs(), self._get_info()
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
+        """Drive the EE toward the absolute target ``action`` for one 0.04 s control step."""
+        target = np.asarray(action, dtype=np.float64).reshape(-1)
+        if target.shape != (4,):
+            raise ValueError(f"action must be [x, y, z, width] (4,), got shape {target.shape}")
+        if not np.all(np.isfinite(target)):
+            raise ValueError(f"action contains NaN or inf: {target}")
+        target = np.clip(target, WORKSPACE_LOW, WORKSPACE_HIGH)
+        self._last_target = target
+        command = self.controller.command(target, self.robot.get_ee_position(), self.finger_width())
+        self.robot.set_action(command.astype(np.float32))
+        self.sim.step()
+        success = self.is_success()
+        obs = self._get_obs()
+        info = self._get_info(success)
+        reward = 0.0 if success else -1.0
+        terminated = bool(success and self.terminate_on_success)
+        return obs, reward, terminated, False, info
+
+    def render(self) -> np.ndarray | None:
+        """The iso camera at ``render_size`` pixels when ``render_mode == "rgb_array"``."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._render_renderer is None:
+            self._render_renderer = Renderer(
+                self.sim.physics_client, self.render_size, self._renderer_backend
+            )
+        return self._render_renderer.render("iso", self.robot.get_ee_position())
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client."""
+        if getattr(self, "sim", None) is not None:
+            for r in (self._renderer, self._render_renderer):
+                if r is not None:
+                    r.close()
+            self.sim.close()
+            self.sim = None
+
+    # ------------------------------------------------------------------ helpers
+    def render_cameras(self) -> dict[str, np.ndarray]:
+        """Images of every configured camera (or both cameras in state mode) [uint8 HxWx3]."""
+        ee = self.robot.get_ee_position()
+        return {cam: self._renderer.render(cam, ee) for cam in (self.cameras or CAMERA_NAMES)}
+
+    def _get_obs(self) -> dict[str, Any]:
+        ee = self.robot.get_ee_position()
+        obs: dict[str, Any] = {
+            "state": np.concatenate([ee, [self.finger_width()]]).astype(np.float32)
+        }
+        if "scene" in self.observation_space.spaces:
+            obs["scene"] = np.concatenate(
+                [self.sim.get_base_position(b) for b in self.spec_task.bodies]
+            ).astype(np.float32)
+        if "pixels" in self.observation_space.spaces:
+            obs["pixels"] = {cam: self._renderer.render(cam, ee) for cam in self.cameras}
+        return obs
+
+    def _get_info(self, success: bool | None = None) -> dict[str, Any]:
+        dists = self.goal_distances()
+        return {
+            "is_success": bool(np.all(dists < self.success_threshold))
+            if success is None
+            else success,
+            "goal_distance": float(dists.max()),
+            "target": self._last_target.astype(np.float32),
+        }
