@@ -21,7 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "oneact_gym.augment_cli",
         "replay warped copies of one demo and keep the successes as a dataset",
     ),
-    "validate": ("oneact_gym.augment_cli_validate", "check every episode file of a dataset"),
+    "validate": ("oneact_gym.data.validate_cli", "check every episode file of a dataset"),
 }
 
 

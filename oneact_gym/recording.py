@@ -1,0 +1,110 @@
+"""Recording one demonstration: the path from a teleoperation device to a :class:`Demonstration`.
+
+A teleop device (VR controller, space mouse, a scripted operator) produces a stream of hand
+poses: an absolute EE target ``[x, y, z]`` and a gripper width, one per control step, plus
+"I have reached this body" events (the trigger press of the published VR setup). The
+:class:`DemoRecorder` sends each sample through the env's own controller, so the operator sees
+the robot follow, and records what the operator commanded, as the published VR recordings do.
+Anchors store the live position of the body at the moment they are marked.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from oneact_gym.demonstration import Anchor, Demonstration
+
+__all__ = ["DemoRecorder"]
+
+
+class DemoRecorder:
+    """Drive a OneAct env from teleop samples and record them as a demonstration.
+
+    Args:
+        env: a OneAct task env (``gym.make("OneAct/Push-v0")`` or its unwrapped env).
+        source: free-text provenance stored in the demo ("VR operator", "scripted operator").
+
+    Usage::
+
+        rec = DemoRecorder(env)
+        rec.start(seed=0)
+        for target, width in device:          # one sample per 0.04 s control step
+            rec.step(target, width)
+            if device.trigger_pressed:
+                rec.mark_anchor("object")
+        demo = rec.finish()
+    """
+
+    def __init__(self, env, source: str = "teleoperation") -> None:
+        self.env = env.unwrapped
+        self.source = source
+        self._targets: list[np.ndarray] = []
+        self._widths: list[float] = []
+        self._anchors: list[Anchor] = []
+        self._started = False
+        self._success = False
+
+    @property
+    def task(self) -> str:
+        """Task name of the env being recorded."""
+        return self.env.task_name
+
+    def start(
+        self, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> dict[str, Any]:
+        """Reset the env (seeded, optionally placing bodies) and clear the recording.
+
+        Returns the first observation.
+        """
+        obs, _ = self.env.reset(seed=seed, options=dict(options) if options else None)
+        ee = self.env.body_positions()["ee"]
+        self._targets = [ee.copy()]
+        self._widths = [self.env.finger_width()]
+        self._anchors = []
+        self._started = True
+        self._success = False
+        return obs
+
+    def step(self, target: np.ndarray, width: float) -> dict[str, Any]:
+        """Command one hand sample (absolute EE target [m], gripper width [m]) and record it."""
+        if not self._started:
+            raise RuntimeError("call start() before step()")
+        target = np.asarray(target, dtype=np.float64).reshape(3)
+        action = np.concatenate([target, [float(width)]]).astype(np.float32)
+        obs, _, _, _, info = self.env.step(action)
+        self._targets.append(target.copy())
+        self._widths.append(float(np.clip(width, 0.0, 0.08)))
+        self._success = bool(info["is_success"])
+        return obs
+
+    def mark_anchor(self, body: str) -> None:
+        """Mark that the hand has reached ``body`` now (at the latest recorded sample)."""
+        if not self._started:
+            raise RuntimeError("call start() before mark_anchor()")
+        position = self.env.body_positions()[body]
+        self._anchors.append(Anchor(body=body, index=len(self._targets) - 1, position=position))
+
+    @property
+    def succeeded(self) -> bool:
+        """Whether the env reported success after the latest sample."""
+        return self._success
+
+    def finish(self, end_wait_portion: float = 0.1, **metadata: Any) -> Demonstration:
+        """The recording as a validated :class:`Demonstration` (sample period = control period)."""
+        if not self._started:
+            raise RuntimeError("nothing recorded: call start() and step() first")
+        dt = float(self.env.sim.dt)
+        n = len(self._targets)
+        return Demonstration(
+            task=self.task,
+            ee_positions=np.asarray(self._targets),
+            gripper_widths=np.asarray(self._widths),
+            times=np.arange(n) * dt,
+            anchors=tuple(self._anchors),
+            end_wait_portion=end_wait_portion,
+            source=self.source,
+            metadata={"control_period_s": dt, "recorded_success": self._success, **metadata},
+        )
