@@ -1,0 +1,21 @@
+"""Shared fixtures: small envs and datasets built with the real simulator."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import pytest
+
+import oneact_gym
+from oneact_gym.wrappers import DemoAugmentationEnv
+
+
+@pytest.fixture(scope="session")
+def push_dataset(tmp_path_factory):
+    """Six accepted push episodes (state + both cameras at 32 px), generated once per session."""
+    out = tmp_path_factory.mktemp("push_ds")
+    env = gym.make("OneAct/Push-v0", obs_mode="both", image_size=32)
+    aug = DemoAugmentationEnv(env, oneact_gym.bundled_demo("push"))
+    report = aug.generate(6, out, seed=0, progress_bar=False)
+    aug.close()
+    assert report.n_episodes == 6
+    return out
