@@ -66,7 +66,9 @@ def run(args: argparse.Namespace) -> int:
         renderer=args.renderer,
         terminate_on_success=False,
     )
-    aug = DemoAugmentationEnv(env, demo, record_threshold=args.threshold, blend_steps=args.blend_steps)
+    aug = DemoAugmentationEnv(
+        env, demo, record_threshold=args.threshold, blend_steps=args.blend_steps
+    )
     try:
         report = aug.generate(
             args.demos,

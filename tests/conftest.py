@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import gymnasium as gym
 import pytest
+from oneact_gym.wrappers import DemoAugmentationEnv
 
 import oneact_gym
-from oneact_gym.wrappers import DemoAugmentationEnv
 
 
 @pytest.fixture(scope="session")

@@ -299,7 +299,9 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
                 if not ok:
                     continue
                 attrs = {**episode.attrs, "attempt": attempt}
-                episode = Episode(episode.qpos, episode.action, episode.scene, episode.images, attrs)
+                episode = Episode(
+                    episode.qpos, episode.action, episode.scene, episode.images, attrs
+                )
                 write_episode(out, have + accepted, episode)
                 accepted += 1
                 meta.update(
@@ -469,4 +471,3 @@ def _worker_replay(job: tuple[int, int]) -> tuple[int, tuple[bool, float, Episod
     attempt, scene_seed = job
     assert _WORKER is not None
     return attempt, _WORKER.replay(scene_seed)
-

@@ -11,7 +11,8 @@ import importlib.util
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+
+from oneact_gym.envs._quiet import pybullet as p
 
 __all__ = ["CAMERA_NAMES", "CameraSpec", "CAMERAS", "Renderer"]
 

@@ -14,10 +14,7 @@ following the paper and its published code:
 
 from __future__ import annotations
 
-import contextlib
-import os
-import sys
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +23,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
+from oneact_gym.envs._quiet import quiet_c_output
 from oneact_gym.envs.cameras import CAMERA_NAMES, Renderer
 from oneact_gym.envs.controller import DEFAULT_K_GRIP, DEFAULT_K_POS, ProportionalController
 
@@ -88,26 +86,6 @@ TASKS: dict[str, TaskSpec] = {
         200,
     ),
 }
-
-
-@contextlib.contextmanager
-def _quiet_stdout() -> Iterator[None]:
-    """Silence PyBullet's C-level banner (``argv[0]=...``) printed on connect."""
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(fd)
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), fd)
-            yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, fd)
-        os.close(saved)
 
 
 def _make_task(name: str, sim):
@@ -219,7 +197,7 @@ class OneActTaskEnv(gym.Env, RecordConstructorArgs):
         from panda_gym.envs.robots.panda import Panda
         from panda_gym.pybullet import PyBullet
 
-        with _quiet_stdout():
+        with quiet_c_output():
             self.sim = PyBullet(render_mode="rgb_array", renderer="Tiny")
         self.robot = Panda(
             self.sim,
