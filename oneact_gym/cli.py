@@ -22,6 +22,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "replay warped copies of one demo and keep the successes as a dataset",
     ),
     "validate": ("oneact_gym.data.validate_cli", "check every episode file of a dataset"),
+    "run": (
+        "oneact_gym.run_cli",
+        "one demo -> augmented data -> trained ACT -> success rate of every ensembling mode",
+    ),
+    "bench": (
+        "oneact_gym.bench_cli",
+        "the paper's Table 1 grid (tasks x demos x ensembling variants) beside its numbers",
+    ),
+    "train": ("oneact_gym.policies.train_cli", "train an ACT policy on a dataset"),
 }
 
 
@@ -29,7 +38,8 @@ class UserError(Exception):
     """An error caused by the user's input; printed as one line without a traceback."""
 
 
-def _build_parser() -> argparse.ArgumentParser:
+def _build_parser(command: str | None) -> argparse.ArgumentParser:
+    """The parser; only ``command``'s module is imported (so ``--help`` stays light)."""
     parser = argparse.ArgumentParser(
         prog="oneact-gym",
         description="Teach a robot arm a manipulation task from one demonstration.",
@@ -38,15 +48,20 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+        p.add_argument(
+            "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+        )
         p.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(p)
+        if name == command:
+            importlib.import_module(module).add_arguments(p)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``oneact-gym`` console script; returns the exit status."""
-    parser = _build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = _build_parser(command if command in COMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "_module", None):
         parser.print_help()
