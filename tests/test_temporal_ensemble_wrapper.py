@@ -101,7 +101,10 @@ def run_vector_loop(venv, wrapper, steps):
 
 
 def same_step_vector_env(fns):
-    mode = gym.vector.AutoresetMode.SAME_STEP  # the done step returns the new episode's obs
+    """A vector env whose done step returns the new episode's first observation."""
+    if not hasattr(gym.vector, "AutoresetMode"):  # gymnasium 0.29: same-step autoreset only
+        return gym.vector.SyncVectorEnv(fns)
+    mode = gym.vector.AutoresetMode.SAME_STEP
     return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
 
 
