@@ -18,7 +18,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +43,12 @@ from oneact_gym.warp import DEFAULT_SMOOTHING_M, resample_plan, warp_demo
 __all__ = ["AugmentationReport", "DemoAugmentationEnv", "attempt_seed"]
 
 DEFAULT_RECORD_THRESHOLD_M = 0.02
+
+
+def _control_period(base: gym.Env) -> float:
+    """Control period [s] of a OneAct env (the hardware env has no simulator)."""
+    period = getattr(base, "control_period_s", None)
+    return float(period if period is not None else base.sim.dt)
 
 
 def attempt_seed(seed: int, attempt: int) -> int:
@@ -104,6 +110,11 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
         blend_steps: demo samples on each side of a segment boundary over which consecutive
             segment transforms are blended (0 = the paper's plain piecewise warp).
         smoothing: RMS tolerance of the smoothing spline used for resampling [m].
+        success_fn: decides acceptance instead of ``record_threshold``: called as
+            ``success_fn(env, episode)`` after each replay, returns ``True`` / ``False``, or
+            ``None`` to replay the same scene again. Default: the env's
+            ``default_success_fn`` if it has one (the hardware env asks its operator), else the
+            threshold on ``goal_distances()``.
     """
 
     def __init__(
@@ -114,6 +125,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
         record_threshold: float = DEFAULT_RECORD_THRESHOLD_M,
         blend_steps: int = 0,
         smoothing: float = DEFAULT_SMOOTHING_M,
+        success_fn: Callable[[gym.Env, Episode], bool | None] | None = None,
     ) -> None:
         RecordConstructorArgs.__init__(
             self,
@@ -122,6 +134,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
             record_threshold=record_threshold,
             blend_steps=blend_steps,
             smoothing=smoothing,
+            success_fn=success_fn,
         )
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -146,6 +159,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
         self.record_threshold = float(record_threshold)
         self.blend_steps = int(blend_steps)
         self.smoothing = float(smoothing)
+        self.success_fn = success_fn or getattr(base, "default_success_fn", None)
         base.terminate_on_success = False
         self._plan: np.ndarray | None = None
         self._t = 0
@@ -196,9 +210,25 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
 
         Returns:
             ``(accepted, final_error_m, episode)``: whether every object ended within
-            ``record_threshold``, the largest final object-goal distance [m], and the record
-            (observation before each step, commanded target as the action).
+            ``record_threshold`` (or what ``success_fn`` said; a ``None`` verdict replays the
+            scene again), the largest final object-goal distance [m] (NaN where the env does
+            not measure it), and the record (observation before each step, commanded target
+            as the action).
         """
+        while True:
+            accepted, error, episode = self._replay_once(seed)
+            if self.success_fn is None:
+                return accepted, error, episode
+            verdict = self.success_fn(self.env, episode)
+            if verdict is not None:
+                accepted = bool(verdict)
+                attrs = {**episode.attrs, "success": accepted}
+                episode = Episode(
+                    episode.qpos, episode.action, episode.scene, episode.images, attrs
+                )
+                return accepted, error, episode
+
+    def _replay_once(self, seed: int) -> tuple[bool, float, Episode]:
         base = self.env.unwrapped
         obs, _ = self.reset(seed=seed)
         plan = self.plan
@@ -219,8 +249,14 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
                 images[cam][t] = obs["pixels"][cam]
             action = np.clip(plan[t], base.action_space.low, base.action_space.high)
             actions[t] = action
-            obs, _, _, _, _ = self.step(action)
-        error = float(base.goal_distances().max())
+            obs, _, _, _, info = self.step(action)
+            if info.get("safety", {}).get("stopped"):
+                raise RuntimeError(
+                    f"the env stopped the replay of scene {seed} at step {t}: "
+                    f"{info['safety'].get('stop_reason')}"
+                )
+        dists = base.goal_distances() if hasattr(base, "goal_distances") else None
+        error = float(np.max(dists)) if dists is not None else float("nan")
         accepted = bool(error < self.record_threshold)
         episode = Episode(
             qpos=qpos,
@@ -234,7 +270,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
                 "final_error_m": error,
                 "demo_hash": self.demo.hash(),
                 "version": DATASET_VERSION,
-                "control_period_s": float(base.sim.dt),
+                "control_period_s": _control_period(base),
             },
         )
         return accepted, error, episode
@@ -272,6 +308,10 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
             raise ValueError(f"n_success must be >= 1 episode, got {n_success}")
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
+        if workers > 1 and not getattr(self.env.unwrapped, "supports_worker_processes", True):
+            raise ValueError("this env drives one real robot: use workers=1")
+        if workers > 1 and self.success_fn is not None:
+            raise ValueError("a success_fn (operator labels) needs workers=1")
         out = Path(out_dir)
         t0 = time.perf_counter()
         meta = self._dataset_meta(seed)
@@ -313,6 +353,8 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix(acceptance=f"{100 * accepted / attempts:.0f}%")
+                if accepted >= need:
+                    break  # before the lazy replay iterator runs (and asks about) one more
         finally:
             close = getattr(results, "close", None)
             if close is not None:
@@ -351,7 +393,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
             "obs_mode": base.obs_mode,
             "cameras": list(base.cameras),
             "image_size": base.image_size,
-            "control_period_s": float(base.sim.dt),
+            "control_period_s": _control_period(base),
             "k_pos": base.controller.k_pos,
             "k_grip": base.controller.k_grip,
             "replay_steps": self.replay_steps,

@@ -13,6 +13,8 @@ from oneact_gym.envs.tasks import TASKS, OneActTaskEnv, TaskSpec
 
 __all__ = [
     "ENV_IDS",
+    "FRANKA_SIMULATED_ID",
+    "FrankaEnv",
     "OneActTaskEnv",
     "ProportionalController",
     "TASKS",
@@ -27,6 +29,18 @@ ENV_IDS = {
     "stack": "OneAct/Stack-v0",
 }
 
+#: the hardware env on its simulated backend (kwargs: ``task``, ``obs_mode``, ...)
+FRANKA_SIMULATED_ID = "OneAct/FrankaSimulated-v0"
+
+
+def __getattr__(name: str):
+    # FrankaEnv is imported on first use only (it never imports panda-py itself either)
+    if name == "FrankaEnv":
+        from oneact_gym.envs.franka import FrankaEnv
+
+        return FrankaEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 def register_envs() -> None:
     """Register the OneAct ids with gymnasium (idempotent)."""
@@ -38,4 +52,10 @@ def register_envs() -> None:
             entry_point="oneact_gym.envs.tasks:OneActTaskEnv",
             kwargs={"task": task},
             max_episode_steps=TASKS[task].max_episode_steps,
+        )
+    if FRANKA_SIMULATED_ID not in gym.registry:
+        gym.register(
+            id=FRANKA_SIMULATED_ID,
+            entry_point="oneact_gym.envs.franka:make_simulated",
+            kwargs={"task": "push", "obs_mode": "state"},
         )

@@ -1,0 +1,179 @@
+"""Run a policy trained in sim through ``FrankaEnv`` -- the hardware code path -- on the
+simulated backend, with temporal ensembling, and report its success rate.
+
+    python examples/deploy_franka_sim.py --policy runs/push_act          # a saved policy
+    python examples/deploy_franka_sim.py --train-steps 3000 --demos 100   # train one first
+    python examples/deploy_franka_sim.py --expert                         # the scripted expert
+
+On a real robot the only change is the env (``--config my_robot.toml`` builds it with
+``FrankaEnv.from_config``); there is no success signal there, so the operator is asked after
+each episode:
+
+    python examples/deploy_franka_sim.py --config my_robot.toml --policy runs/push_act/best
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import oneact_gym
+from oneact_gym.envs.franka import FrankaEnv
+
+
+class PlanChunker:
+    """The augmenter's warped demo as a chunking "policy": chunk = the next H plan targets.
+
+    Used as the scripted expert when no trained policy is at hand. Call :meth:`start` with
+    the plan of each new episode and set :attr:`t` to the current step before each query.
+    """
+
+    def __init__(self, chunk_size: int = 25) -> None:
+        self.chunk_size = int(chunk_size)
+        self._plan: np.ndarray | None = None
+        self.t = 0
+
+    def start(self, plan: np.ndarray) -> None:
+        self._plan, self.t = np.asarray(plan, dtype=np.float32), 0
+
+    def predict_chunk(self, observation: Any) -> np.ndarray:
+        assert self._plan is not None, "call start(plan) first"
+        idx = np.minimum(np.arange(self.t, self.t + self.chunk_size), len(self._plan) - 1)
+        return self._plan[idx][None]
+
+
+def run_policy(
+    env: gym.Env,
+    policy: Any,
+    episodes: int = 10,
+    mode: str = "adaptive+reset",
+    seed: int = 1000,
+    max_steps: int | None = None,
+    expert: PlanChunker | None = None,
+    demo: Any = None,
+) -> dict[str, Any]:
+    """Roll ``policy`` (``predict_chunk``) out with :class:`TemporalEnsembleWrapper` on ``env``.
+
+    Success is ``info["is_success"]`` at any step (the simulated backend's sim). Returns the
+    success rate and the safety and timing figures summed over the episodes.
+    """
+    from oneact_gym.wrappers import DemoAugmentationEnv, TemporalEnsembleWrapper
+
+    base: FrankaEnv = env.unwrapped  # type: ignore[assignment]
+    planner = DemoAugmentationEnv(env, demo) if expert is not None else None
+    if planner is not None:
+        base.terminate_on_success = True  # the augmenter switches it off; evaluation wants it
+    ens = TemporalEnsembleWrapper(policy, mode=mode)
+    horizon = max_steps or base.max_episode_steps
+    wins, clamps, stops, jitter = 0, 0, 0, 0.0
+    for i in range(episodes):
+        if planner is not None:
+            obs, info = planner.reset(seed=seed + i)
+            expert.start(info["plan"])  # type: ignore[union-attr]
+        else:
+            obs, info = env.reset(seed=seed + i)
+        success = bool(info.get("is_success", False))
+        measured = "is_success" in info
+        for t in range(horizon):
+            if expert is not None:
+                expert.t = t
+            action, _ = ens.predict(obs, episode_start=np.array([t == 0]))
+            obs, _, terminated, truncated, info = env.step(action)
+            success = success or bool(info.get("is_success", False))
+            if terminated or truncated:
+                break
+        if not measured:  # a real robot: the operator says
+            success = bool(base.operator.label(env, None))
+        s = info["safety"]
+        clamps += s["step_clamps"] + s["box_clamps"] + s["floor_clamps"]
+        stops += s["stops"]
+        jitter = max(jitter, info["timing"]["max_abs_jitter_s"])
+        wins += int(success)
+    return {
+        "success_rate": wins / max(episodes, 1),
+        "episodes": episodes,
+        "clamps": clamps,
+        "stops": stops,
+        "max_abs_jitter_s": jitter,
+    }
+
+
+def train_quick_policy(
+    task: str, demos: int, steps: int, out: Path, progress: bool = True, **overrides: Any
+):
+    """Augment ``demos`` sim demos (state input) and train a small ACT on them."""
+    from oneact_gym.wrappers import DemoAugmentationEnv
+
+    from oneact_gym.policies import ActionChunkPolicy
+
+    data = out / "data"
+    aug = DemoAugmentationEnv(gym.make(f"OneAct/{_ID[task]}-v0"), oneact_gym.bundled_demo(task))
+    aug.generate(demos, data, seed=0, progress_bar=progress)
+    aug.close()
+    policy = ActionChunkPolicy.from_dataset(data, preset="cpu", device="cpu", **overrides)
+    policy.learn(data, steps, progress_bar=progress, tensorboard_log=None)
+    return policy.save(out / "policy")
+
+
+_ID = {"push": "Push", "pick_and_place": "PickAndPlace", "stack": "Stack"}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--task", default="push", choices=sorted(_ID))
+    p.add_argument("--policy", default=None, help="saved ActionChunkPolicy folder")
+    p.add_argument("--expert", action="store_true", help="run the scripted expert instead")
+    p.add_argument("--demos", type=int, default=100, help="demos to train on (no --policy)")
+    p.add_argument("--train-steps", type=int, default=3000)
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--mode", default="adaptive+reset", help="ensembling mode")
+    p.add_argument("--realtime", action="store_true", help="run the loop on the wall clock")
+    p.add_argument("--config", default=None, help="hardware config: run on that robot")
+    args = p.parse_args()
+
+    if args.config:
+        if args.policy is None:
+            p.error("--config needs --policy (train in sim or on robot data first)")
+        env = FrankaEnv.from_config(args.config)
+    else:
+        env = gym.make(
+            "OneAct/FrankaSimulated-v0", task=args.task, obs_mode="state", realtime=args.realtime
+        )
+    with env.unwrapped:
+        if args.expert:
+            result = run_policy(
+                env,
+                (expert := PlanChunker()),
+                args.episodes,
+                args.mode,
+                expert=expert,
+                demo=oneact_gym.bundled_demo(args.task),
+            )
+            what = "scripted expert"
+        else:
+            from oneact_gym.policies import ActionChunkPolicy
+
+            path = args.policy
+            if path is None:
+                path = train_quick_policy(
+                    args.task, args.demos, args.train_steps, Path(tempfile.mkdtemp())
+                )
+            policy = ActionChunkPolicy.load(path, device="cpu", env=env)  # checks the spaces
+            result = run_policy(env, policy, args.episodes, args.mode)
+            what = f"policy {path}"
+    where = "real robot" if args.config else "simulated backend"
+    print(
+        f"{what} on FrankaEnv ({where}, {args.task}, {args.mode}): success "
+        f"{100 * result['success_rate']:.0f} % of {result['episodes']} episodes, "
+        f"{result['clamps']} safety clamps, {result['stops']} stops, max jitter "
+        f"{1000 * result['max_abs_jitter_s']:.1f} ms"
+    )
+
+
+if __name__ == "__main__":
+    main()
