@@ -1,0 +1,57 @@
+"""ACT policies: the network, its training, and the SB3-style ``ActionChunkPolicy``.
+
+Names are imported lazily (PEP 562), so ``import oneact_gym.policies.train_cli`` -- which
+``oneact-gym --help`` does -- does not import torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+__all__ = [
+    "ACTConfig",
+    "ACTModel",
+    "ActionChunkPolicy",
+    "ChunkBatch",
+    "ChunkDataset",
+    "FORMAT_VERSION",
+    "NonFiniteLossError",
+    "PRESETS",
+    "PRESET_DEFAULT_STEPS",
+    "make_config",
+    "rollout_success_rate",
+]
+
+_WHERE = {
+    "ACTConfig": "config",
+    "PRESETS": "config",
+    "PRESET_DEFAULT_STEPS": "config",
+    "make_config": "config",
+    "ACTModel": "act",
+    "ActionChunkPolicy": "action_chunk_policy",
+    "FORMAT_VERSION": "action_chunk_policy",
+    "ChunkBatch": "dataset",
+    "ChunkDataset": "dataset",
+    "NonFiniteLossError": "training",
+    "rollout_success_rate": "training",
+}
+
+if TYPE_CHECKING:
+    from oneact_gym.policies.act import ACTModel
+    from oneact_gym.policies.action_chunk_policy import FORMAT_VERSION, ActionChunkPolicy
+    from oneact_gym.policies.config import PRESET_DEFAULT_STEPS, PRESETS, ACTConfig, make_config
+    from oneact_gym.policies.dataset import ChunkBatch, ChunkDataset
+    from oneact_gym.policies.training import NonFiniteLossError, rollout_success_rate
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        value = getattr(importlib.import_module(f"oneact_gym.policies.{_WHERE[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'oneact_gym.policies' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -1,0 +1,385 @@
+"""The ACT network: a CVAE whose decoder is a transformer over camera features and state tokens.
+
+Shapes use ``B`` batch, ``H`` chunk size, ``d`` hidden size, ``A = 4`` action size.
+
+Training (``actions`` given, ``model.train()``)::
+
+    style encoder   [CLS, state, a_1..a_H] + 1D sine pos --> transformer --> CLS --> mu, logvar
+    z = mu + exp(logvar / 2) * eps                                             (latent_dim)
+
+Inference (no ``actions``): ``z = 0``. Then::
+
+    observation encoder  [z-token, state, (scene), cam_1 features..., cam_k features...]
+                         + learned pos (low-dim tokens) / 2D sine pos (feature maps), added to
+                         queries and keys in every layer (DETR style)
+    decoder              H learned queries cross-attend to the encoder memory --> (B, H, A)
+
+Inputs are already normalised (state, scene, actions: dataset mean/std); images arrive as uint8
+``(B, n_cams, h, w, 3)`` or float in [0, 1] and get the ImageNet normalisation here. Nothing in
+this module knows about physical units; :class:`oneact_gym.policies.ActionChunkPolicy` does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from oneact_gym.policies.config import ACTConfig
+
+__all__ = [
+    "ACTModel",
+    "PretrainedWeightsError",
+    "kl_divergence",
+    "masked_l1",
+    "sine_table_1d",
+    "sine_embedding_2d",
+]
+
+_IMAGENET_MEAN = (0.485, 0.456, 0.406)
+_IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def sine_table_1d(n_positions: int, dim: int) -> Tensor:
+    """Fixed sinusoidal position table ``(n_positions, dim)`` (Vaswani et al.)."""
+    pos = torch.arange(n_positions, dtype=torch.float64)[:, None]
+    i = torch.arange(dim, dtype=torch.float64)[None, :]
+    angle = pos / torch.pow(10000.0, 2 * torch.div(i, 2, rounding_mode="floor") / dim)
+    table = torch.where(i.long() % 2 == 0, torch.sin(angle), torch.cos(angle))
+    return table.float()
+
+
+def sine_embedding_2d(height: int, width: int, dim: int, temperature: float = 10000.0) -> Tensor:
+    """2D sine position embedding ``(height * width, dim)`` of a feature map, row-major.
+
+    Half the channels encode the row, half the column; each half interleaves sin and cos of the
+    coordinate normalised to (0, 2 pi] at geometrically spaced frequencies (DETR's scheme).
+    """
+    if dim % 4:
+        raise ValueError(f"dim must be a multiple of 4, got {dim}")
+    half = dim // 2
+    eps = 1e-6
+    y = torch.arange(1, height + 1, dtype=torch.float64) / (height + eps) * 2 * math.pi
+    x = torch.arange(1, width + 1, dtype=torch.float64) / (width + eps) * 2 * math.pi
+    k = torch.arange(half, dtype=torch.float64)
+    freq = temperature ** (2 * torch.div(k, 2, rounding_mode="floor") / half)
+
+    def encode(coord: Tensor) -> Tensor:  # (n,) -> (n, half)
+        a = coord[:, None] / freq[None, :]
+        return torch.stack((a[:, 0::2].sin(), a[:, 1::2].cos()), dim=2).flatten(1)
+
+    ey = encode(y)[:, None, :].expand(height, width, half)
+    ex = encode(x)[None, :, :].expand(height, width, half)
+    return torch.cat((ey, ex), dim=2).reshape(height * width, dim).float()
+
+
+def masked_l1(pred: Tensor, target: Tensor, is_pad: Tensor) -> Tensor:
+    """Mean absolute error over the steps that are not padding.
+
+    ``pred``, ``target``: (B, H, A); ``is_pad``: (B, H) bool. The mean runs over the valid
+    entries only (ACT's code divides by all entries, which weighs short tails less; the valid-only
+    mean keeps the loss scale independent of how much padding a batch has).
+    """
+    valid = (~is_pad).unsqueeze(-1).to(pred.dtype)
+    n = valid.sum() * pred.shape[-1]
+    return (torch.abs(pred - target) * valid).sum() / n.clamp_min(1.0)
+
+
+def kl_divergence(mu: Tensor, logvar: Tensor) -> Tensor:
+    """KL(N(mu, exp(logvar)) || N(0, 1)), summed over latent dims, averaged over the batch."""
+    return (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(dim=1).mean()
+
+
+class _EncoderLayer(nn.Module):
+    """Post-norm transformer encoder layer; ``pos`` is added to queries and keys only."""
+
+    def __init__(self, d: int, heads: int, ff: int, dropout: float) -> None:
+        super().__init__()
+        self.attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.ff1 = nn.Linear(d, ff)
+        self.ff2 = nn.Linear(ff, d)
+        self.norm1 = nn.LayerNorm(d)
+        self.norm2 = nn.LayerNorm(d)
+        self.drop = nn.Dropout(dropout)
+        self.drop1 = nn.Dropout(dropout)
+        self.drop2 = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor, pos: Tensor, key_padding_mask: Tensor | None = None) -> Tensor:
+        qk = x + pos
+        y = self.attn(qk, qk, x, key_padding_mask=key_padding_mask, need_weights=False)[0]
+        x = self.norm1(x + self.drop1(y))
+        y = self.ff2(self.drop(F.relu(self.ff1(x))))
+        return self.norm2(x + self.drop2(y))
+
+
+class _DecoderLayer(nn.Module):
+    """Post-norm transformer decoder layer (self-attention, cross-attention, MLP)."""
+
+    def __init__(self, d: int, heads: int, ff: int, dropout: float) -> None:
+        super().__init__()
+        self.self_attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.cross_attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.ff1 = nn.Linear(d, ff)
+        self.ff2 = nn.Linear(ff, d)
+        self.norm1 = nn.LayerNorm(d)
+        self.norm2 = nn.LayerNorm(d)
+        self.norm3 = nn.LayerNorm(d)
+        self.drop = nn.Dropout(dropout)
+        self.drop1 = nn.Dropout(dropout)
+        self.drop2 = nn.Dropout(dropout)
+        self.drop3 = nn.Dropout(dropout)
+
+    def forward(self, tgt: Tensor, query_pos: Tensor, memory: Tensor, mem_pos: Tensor) -> Tensor:
+        qk = tgt + query_pos
+        y = self.self_attn(qk, qk, tgt, need_weights=False)[0]
+        tgt = self.norm1(tgt + self.drop1(y))
+        y = self.cross_attn(tgt + query_pos, memory + mem_pos, memory, need_weights=False)[0]
+        tgt = self.norm2(tgt + self.drop2(y))
+        y = self.ff2(self.drop(F.relu(self.ff1(tgt))))
+        return self.norm3(tgt + self.drop3(y))
+
+
+class _Encoder(nn.Module):
+    def __init__(self, n_layers: int, d: int, heads: int, ff: int, dropout: float) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(_EncoderLayer(d, heads, ff, dropout) for _ in range(n_layers))
+
+    def forward(self, x: Tensor, pos: Tensor, key_padding_mask: Tensor | None = None) -> Tensor:
+        for layer in self.layers:
+            x = layer(x, pos, key_padding_mask)
+        return x
+
+
+class _Decoder(nn.Module):
+    def __init__(self, n_layers: int, d: int, heads: int, ff: int, dropout: float) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(_DecoderLayer(d, heads, ff, dropout) for _ in range(n_layers))
+        self.norm = nn.LayerNorm(d)
+
+    def forward(self, tgt: Tensor, query_pos: Tensor, memory: Tensor, mem_pos: Tensor) -> Tensor:
+        for layer in self.layers:
+            tgt = layer(tgt, query_pos, memory, mem_pos)
+        return self.norm(tgt)
+
+
+class PretrainedWeightsError(RuntimeError):
+    """torchvision's ImageNet ResNet18 weights could not be loaded (no network, no cache)."""
+
+
+def _resnet18_trunk(pretrained: bool) -> nn.Module:
+    """ResNet18 without its pooling and classifier, batch norm frozen (output stride 32)."""
+    import torchvision
+    from torchvision.ops.misc import FrozenBatchNorm2d
+
+    weights = None
+    if pretrained:
+        weights = torchvision.models.ResNet18_Weights.IMAGENET1K_V1
+    try:
+        net = torchvision.models.resnet18(weights=weights, norm_layer=FrozenBatchNorm2d)
+    except Exception as exc:  # download failures come as URLError/OSError/RuntimeError
+        raise PretrainedWeightsError(
+            "could not load torchvision's ImageNet ResNet18 weights "
+            f"({type(exc).__name__}: {exc}). Without network access, copy "
+            "'resnet18-f37072fd.pth' into $TORCH_HOME/hub/checkpoints "
+            "(default ~/.cache/torch/hub/checkpoints), or build the policy with "
+            "pretrained_backbone=False (random initialisation; CLI: --set "
+            "pretrained_backbone=false)"
+        ) from exc
+    return nn.Sequential(
+        net.conv1, net.bn1, net.relu, net.maxpool, net.layer1, net.layer2, net.layer3, net.layer4
+    )
+
+
+class ACTModel(nn.Module):
+    """The ACT network (see the module docstring for the data flow).
+
+    Args:
+        config: sizes and inputs.
+        state_dim: size of the proprioceptive state (4: EE xyz [m] + finger width [m]).
+        scene_dim: size of the scene vector (used only if ``config.use_scene``).
+        action_dim: size of one action (4: EE target xyz [m] + gripper width [m]).
+    """
+
+    def __init__(
+        self, config: ACTConfig, state_dim: int = 4, scene_dim: int = 0, action_dim: int = 4
+    ) -> None:
+        super().__init__()
+        if config.use_scene and scene_dim < 1:
+            raise ValueError(
+                "config.use_scene is set but scene_dim is 0: train on a dataset with a scene "
+                "vector, or set use_scene=False"
+            )
+        self.config = config
+        self.state_dim = state_dim
+        self.scene_dim = scene_dim if config.use_scene else 0
+        self.action_dim = action_dim
+        d, c = config.hidden_dim, config
+        H = config.chunk_size
+
+        # --- CVAE style encoder (training only)
+        self.vae_cls = nn.Parameter(torch.zeros(1, 1, d))
+        self.vae_state_proj = nn.Linear(state_dim, d)
+        self.vae_action_proj = nn.Linear(action_dim, d)
+        self.vae_encoder = _Encoder(
+            c.n_vae_encoder_layers, d, c.n_heads, c.dim_feedforward, c.dropout
+        )
+        self.vae_latent_proj = nn.Linear(d, 2 * c.latent_dim)
+        self.register_buffer("vae_pos", sine_table_1d(2 + H, d)[None], persistent=False)
+
+        # --- observation encoder
+        self.latent_out_proj = nn.Linear(c.latent_dim, d)
+        self.state_proj = nn.Linear(state_dim, d)
+        self.scene_proj = nn.Linear(self.scene_dim, d) if self.scene_dim else None
+        self.n_low_tokens = 2 + (1 if self.scene_dim else 0)  # latent, state, (scene)
+        self.low_pos = nn.Parameter(torch.zeros(1, self.n_low_tokens, d))
+        self.cameras = tuple(config.cameras)
+        if self.cameras:
+            n_backbones = 1 if config.shared_backbone else len(self.cameras)
+            self.backbones = nn.ModuleList(
+                _resnet18_trunk(config.pretrained_backbone) for _ in range(n_backbones)
+            )
+            self.backbones.to(memory_format=torch.channels_last)
+            self.input_proj = nn.Conv2d(512, d, kernel_size=1)
+            fh, fw = (math.ceil(s / 32) for s in config.image_size)
+            # every camera's feature map gets the same 2D sine embedding, as in ACT
+            pos = sine_embedding_2d(fh, fw, d).repeat(len(self.cameras), 1)
+            self.register_buffer("image_pos", pos[None], persistent=False)
+            self.register_buffer(
+                "img_mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
+            )
+            self.register_buffer(
+                "img_std", torch.tensor(_IMAGENET_STD).view(1, 3, 1, 1), persistent=False
+            )
+        else:
+            self.backbones = nn.ModuleList()
+            self.input_proj = None
+        self.encoder = _Encoder(c.n_encoder_layers, d, c.n_heads, c.dim_feedforward, c.dropout)
+
+        # --- action decoder
+        self.query_embed = nn.Parameter(torch.zeros(1, H, d))
+        self.decoder = _Decoder(c.n_decoder_layers, d, c.n_heads, c.dim_feedforward, c.dropout)
+        self.action_head = nn.Linear(d, action_dim)
+        self._reset_parameters()
+
+    def _reset_parameters(self) -> None:
+        # xavier on the transformer's matrices (DETR's habit), small normal for embeddings
+        for module in (self.vae_encoder, self.encoder, self.decoder):
+            for p in module.parameters():
+                if p.dim() > 1:
+                    nn.init.xavier_uniform_(p)
+        for p in (self.vae_cls, self.low_pos, self.query_embed):
+            nn.init.normal_(p, std=0.02)
+
+    # ------------------------------------------------------------------ parts
+    def backbone_parameters(self) -> list[nn.Parameter]:
+        """Parameters of the ResNet18 trunks (they get ``lr_backbone``)."""
+        return [p for p in self.backbones.parameters()]
+
+    def encode_style(
+        self, state: Tensor, actions: Tensor, is_pad: Tensor | None
+    ) -> tuple[Tensor, Tensor]:
+        """CVAE posterior ``(mu, logvar)``, each (B, latent_dim), from state and action chunk."""
+        B = state.shape[0]
+        tokens = torch.cat(
+            (
+                self.vae_cls.expand(B, -1, -1),
+                self.vae_state_proj(state)[:, None],
+                self.vae_action_proj(actions),
+            ),
+            dim=1,
+        )
+        mask = None
+        if is_pad is not None:
+            head = torch.zeros(B, 2, dtype=torch.bool, device=is_pad.device)
+            mask = torch.cat((head, is_pad), dim=1)
+        out = self.vae_encoder(tokens, self.vae_pos[:, : tokens.shape[1]], mask)
+        stats = self.vae_latent_proj(out[:, 0])
+        mu, logvar = stats.chunk(2, dim=1)
+        return mu, logvar
+
+    def _prep_image(self, img: Tensor) -> Tensor:
+        """(B, h, w, 3) uint8 or (B, 3, h, w) float in [0, 1] -> ImageNet-normalised float in
+        channels-last memory (oneDNN's preferred layout: ~15 % faster convolutions on CPU)."""
+        if img.dtype == torch.uint8:
+            x = img.float().permute(0, 3, 1, 2).div(255.0)  # NCHW view of NHWC memory
+        else:
+            x = img.float()
+        x = (x - self.img_mean) / self.img_std
+        return x.contiguous(memory_format=torch.channels_last)
+
+    def _image_tokens(self, images: Tensor) -> Tensor:
+        """(B, n_cams, h, w, 3) uint8 or (B, n_cams, 3, h, w) float in [0, 1] -> (B, n, d)."""
+        B, n_cams = images.shape[:2]
+        if n_cams != len(self.cameras):
+            raise ValueError(f"expected {len(self.cameras)} camera images, got {n_cams}")
+        if len(self.backbones) == 1:
+            # one trunk: all cameras in one batch, camera-major
+            x = torch.cat([self._prep_image(images[:, i]) for i in range(n_cams)], dim=0)
+            f = self.input_proj(self.backbones[0](x))  # (n_cams * B, d, fh, fw)
+            f = f.flatten(2).transpose(1, 2)  # (n_cams * B, fh * fw, d)
+            f = f.reshape(n_cams, B, f.shape[1], f.shape[2]).transpose(0, 1)
+            return f.reshape(B, n_cams * f.shape[2], f.shape[3])
+        feats = []
+        for i, backbone in enumerate(self.backbones):
+            f = self.input_proj(backbone(self._prep_image(images[:, i])))
+            feats.append(f.flatten(2).transpose(1, 2))
+        return torch.cat(feats, dim=1)
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self,
+        state: Tensor,
+        scene: Tensor | None = None,
+        images: Tensor | None = None,
+        actions: Tensor | None = None,
+        is_pad: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor | None, Tensor | None]:
+        """Predict a normalised action chunk.
+
+        Args:
+            state: (B, state_dim) normalised state.
+            scene: (B, scene_dim) normalised scene vector (needed iff ``config.use_scene``).
+            images: camera images, (B, n_cams, h, w, 3) uint8 or (B, n_cams, 3, h, w) float.
+            actions: (B, H, action_dim) normalised target chunk; given in training, it feeds the
+                CVAE encoder and z is sampled from the posterior. Without it z = 0.
+            is_pad: (B, H) bool, True where ``actions`` is padding past the episode's end.
+
+        Returns:
+            ``(chunk, mu, logvar)``: chunk (B, H, action_dim); mu/logvar (B, latent_dim) or
+            ``None`` when no actions were given.
+        """
+        B = state.shape[0]
+        mu = logvar = None
+        if actions is not None:
+            mu, logvar = self.encode_style(state, actions, is_pad)
+            if self.training:
+                z = mu + torch.exp(0.5 * logvar) * torch.randn_like(mu)
+            else:
+                z = mu
+        else:
+            z = state.new_zeros(B, self.config.latent_dim)
+
+        tokens = [self.latent_out_proj(z)[:, None], self.state_proj(state)[:, None]]
+        if self.scene_proj is not None:
+            if scene is None:
+                raise ValueError("this model reads the scene vector: pass scene=")
+            tokens.append(self.scene_proj(scene)[:, None])
+        pos = [self.low_pos.expand(B, -1, -1)]
+        if self.cameras:
+            if images is None:
+                raise ValueError(f"this model reads cameras {self.cameras}: pass images=")
+            tokens.append(self._image_tokens(images))
+            pos.append(self.image_pos.expand(B, -1, -1))
+        src = torch.cat(tokens, dim=1)
+        src_pos = torch.cat(pos, dim=1)
+        if src.shape[1] != src_pos.shape[1]:
+            raise ValueError(
+                f"images give {src.shape[1] - self.n_low_tokens} feature tokens but the model was "
+                f"built for {self.config.image_size} images: resize the images to that size"
+            )
+        memory = self.encoder(src, src_pos)
+        query_pos = self.query_embed.expand(B, -1, -1)
+        out = self.decoder(torch.zeros_like(query_pos), query_pos, memory, src_pos)
+        return self.action_head(out), mu, logvar

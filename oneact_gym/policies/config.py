@@ -1,0 +1,271 @@
+"""Hyper-parameters of the ACT policy: a validated dataclass and its named presets.
+
+``ACTConfig`` holds what shapes the network and its training (sizes, optimiser, loss weights) and
+which inputs it reads (cameras, whether the privileged ``scene`` vector is a token). What comes
+from the data (state/scene sizes, normalisation statistics, task) lives beside it in the saved
+policy, not here. Every invalid combination fails at construction, with the fix in the message.
+
+Presets (see ``docs/act.md`` for the measurements behind ``"cpu"``):
+
+* ``"paper"``: the published code's settings (hidden 512, feedforward 3200, 8 heads, 4 encoder
+  layers, batch 8, lr 1e-5, chunk 25, kl_weight 10, ImageNet ResNet18).
+* ``"cpu"``: small enough that state-input training on 100 push demos reaches its goal in a few
+  minutes on a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["ACTConfig", "PRESETS", "PRESET_DEFAULT_STEPS", "make_config"]
+
+_SCHEDULES = ("constant", "cosine")
+
+
+@dataclass(frozen=True)
+class ACTConfig:
+    """Sizes and training settings of an ACT policy (all validated in ``__post_init__``).
+
+    Attributes:
+        chunk_size: H, actions predicted per query (the paper's 25 = 1 s at 25 Hz).
+        hidden_dim: transformer width d_model.
+        n_heads: attention heads; must divide ``hidden_dim``.
+        dim_feedforward: width of each transformer layer's MLP.
+        n_encoder_layers: layers of the main (observation) encoder.
+        n_decoder_layers: layers of the action decoder. ACT's original code builds 7 but only the
+            first layer's output reaches the loss, so 1 is the faithful setting.
+        n_vae_encoder_layers: layers of the CVAE (style) encoder used only in training.
+        latent_dim: size of the CVAE style variable z (z = 0 at inference).
+        dropout: dropout probability inside the transformer layers.
+        kl_weight: weight of the KL term against the L1 action loss.
+        lr: AdamW learning rate of everything but the camera backbones.
+        lr_backbone: learning rate of the ResNet18 backbones; 0 freezes them.
+        weight_decay: AdamW weight decay.
+        batch_size: episodes per training batch (one random start step each).
+        lr_schedule: ``"constant"`` (ACT) or ``"cosine"`` (decay to 0 over the run).
+        warmup_steps: linear learning-rate warm-up steps.
+        grad_clip_norm: clip the gradient's global L2 norm to this; ``None`` does not clip (ACT).
+        cameras: camera names read from ``obs["pixels"]``; empty = the state-input variant.
+        image_size: camera image (height, width) in pixels; only used with cameras.
+        use_scene: add the ``scene`` vector (object/goal positions [m]) as a token. ``None``
+            means "yes without cameras, no with cameras" (the paper's pixel policy sees no
+            privileged state).
+        shared_backbone: one ResNet18 for all cameras instead of one per camera.
+        pretrained_backbone: start the backbones from torchvision's ImageNet weights.
+    """
+
+    chunk_size: int = 25
+    hidden_dim: int = 512
+    n_heads: int = 8
+    dim_feedforward: int = 3200
+    n_encoder_layers: int = 4
+    n_decoder_layers: int = 1
+    n_vae_encoder_layers: int = 4
+    latent_dim: int = 32
+    dropout: float = 0.1
+    kl_weight: float = 10.0
+    lr: float = 1e-5
+    lr_backbone: float = 1e-5
+    weight_decay: float = 1e-4
+    batch_size: int = 8
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
+    grad_clip_norm: float | None = None
+    cameras: tuple[str, ...] = ()
+    image_size: tuple[int, int] = (96, 96)
+    use_scene: bool | None = None
+    shared_backbone: bool = False
+    pretrained_backbone: bool = True
+
+    def __post_init__(self) -> None:
+        # normalise container types first so JSON round trips compare equal
+        cams = self.cameras
+        if isinstance(cams, str):
+            raise ValueError(
+                f"cameras must be a sequence of names, got the string {cams!r}: "
+                f"write cameras=({cams!r},)"
+            )
+        object.__setattr__(self, "cameras", tuple(str(c) for c in cams))
+        size = self.image_size
+        if isinstance(size, int):
+            size = (size, size)
+        if len(tuple(size)) != 2:
+            raise ValueError(f"image_size must be an int or (height, width), got {size!r}")
+        object.__setattr__(self, "image_size", (int(size[0]), int(size[1])))
+        if self.use_scene is None:
+            object.__setattr__(self, "use_scene", not self.cameras)
+        if self.grad_clip_norm is not None:
+            object.__setattr__(self, "grad_clip_norm", float(self.grad_clip_norm))
+        self._validate()
+
+    def _validate(self) -> None:
+        def positive_int(name: str) -> None:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+        for name in (
+            "chunk_size",
+            "hidden_dim",
+            "n_heads",
+            "dim_feedforward",
+            "n_encoder_layers",
+            "n_decoder_layers",
+            "n_vae_encoder_layers",
+            "latent_dim",
+            "batch_size",
+        ):
+            positive_int(name)
+        if self.hidden_dim % self.n_heads:
+            divisors = [h for h in (1, 2, 4, 8, 16) if self.hidden_dim % h == 0]
+            raise ValueError(
+                f"hidden_dim={self.hidden_dim} is not divisible by n_heads={self.n_heads}: "
+                f"pick n_heads from {divisors} or a hidden_dim that is a multiple of "
+                f"{self.n_heads}"
+            )
+        if self.cameras and self.hidden_dim % 4:
+            raise ValueError(
+                f"hidden_dim={self.hidden_dim} must be a multiple of 4 with cameras (the 2D sine "
+                f"position embedding splits it into sin/cos halves per image axis): use "
+                f"{4 * math.ceil(self.hidden_dim / 4)}"
+            )
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if not (math.isfinite(self.kl_weight) and self.kl_weight >= 0):
+            raise ValueError(f"kl_weight must be finite and >= 0, got {self.kl_weight}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not (math.isfinite(self.lr_backbone) and self.lr_backbone >= 0):
+            raise ValueError(
+                f"lr_backbone must be >= 0 (0 freezes the backbone), got {self.lr_backbone}"
+            )
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay}")
+        if self.lr_schedule not in _SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {_SCHEDULES}, got {self.lr_schedule!r}")
+        if not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be an integer >= 0, got {self.warmup_steps!r}")
+        if self.grad_clip_norm is not None and not self.grad_clip_norm > 0:
+            raise ValueError(
+                f"grad_clip_norm must be > 0 or None (no clipping), got {self.grad_clip_norm}"
+            )
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"cameras has duplicates: {self.cameras}")
+        if self.cameras:
+            h, w = self.image_size
+            if h < 32 or w < 32:
+                raise ValueError(
+                    f"image_size={self.image_size} is too small for ResNet18 (stride 32): "
+                    f"use at least 32 x 32 pixels"
+                )
+
+    # ------------------------------------------------------------------ (de)serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (tuples become lists)."""
+        d = dataclasses.asdict(self)
+        d["cameras"] = list(self.cameras)
+        d["image_size"] = list(self.image_size)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ACTConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown ACTConfig fields {unknown}; known: {sorted(names)}")
+        d = dict(d)
+        if "cameras" in d:
+            d["cameras"] = tuple(d["cameras"])
+        if "image_size" in d and not isinstance(d["image_size"], int):
+            d["image_size"] = tuple(d["image_size"])
+        return cls(**d)
+
+    def replace(self, **changes: Any) -> ACTConfig:
+        """A copy with some fields changed (validated again)."""
+        if "cameras" in changes and "use_scene" not in changes:
+            # keep the "auto" meaning of use_scene when cameras change
+            changes["use_scene"] = None
+        return dataclasses.replace(self, **changes)
+
+
+#: Named presets, as ACTConfig keyword arguments.
+PRESETS: dict[str, dict[str, Any]] = {
+    # the published code's settings (chunk 25 as in the paper, hidden 512, ff 3200, batch 8,
+    # lr 1e-5, 4 encoder layers, one decoder layer as effectively used by ACT)
+    "paper": dict(
+        chunk_size=25,
+        hidden_dim=512,
+        n_heads=8,
+        dim_feedforward=3200,
+        n_encoder_layers=4,
+        n_decoder_layers=1,
+        n_vae_encoder_layers=4,
+        latent_dim=32,
+        dropout=0.1,
+        kl_weight=10.0,
+        lr=1e-5,
+        lr_backbone=1e-5,
+        weight_decay=1e-4,
+        batch_size=8,
+        lr_schedule="constant",
+        pretrained_backbone=True,
+    ),
+    # small enough for a 2-core CPU; see docs/act.md for the runs that chose it. dropout 0:
+    # drawing the dropout masks costs ~40 % of a CPU step, and on 100 augmented push demos the
+    # model without it learned faster (val/l1 0.108 vs 0.140 at 3000 steps, both 100 % success)
+    "cpu": dict(
+        chunk_size=25,
+        hidden_dim=128,
+        n_heads=4,
+        dim_feedforward=512,
+        n_encoder_layers=2,
+        n_decoder_layers=1,
+        n_vae_encoder_layers=2,
+        latent_dim=32,
+        dropout=0.0,
+        kl_weight=10.0,
+        lr=1e-4,
+        lr_backbone=1e-5,
+        weight_decay=1e-4,
+        batch_size=64,
+        lr_schedule="constant",
+        pretrained_backbone=False,
+    ),
+}
+
+#: Training steps ``oneact-gym train`` uses when ``--steps`` is not given. ``paper``: the
+#: published 2000 epochs of 100 episodes at batch 8 (one ACT epoch samples each episode once);
+#: ``cpu``: where 100 augmented push demos reach 100 % plain-chunking success (docs/act.md).
+PRESET_DEFAULT_STEPS: dict[str, int] = {"paper": 25000, "cpu": 2000}
+
+
+def make_config(
+    preset: str = "cpu",
+    cameras: Sequence[str] = (),
+    image_size: int | tuple[int, int] = (96, 96),
+    **overrides: Any,
+) -> ACTConfig:
+    """An :class:`ACTConfig` from a named preset plus overrides.
+
+    Args:
+        preset: ``"paper"`` or ``"cpu"``.
+        cameras: camera names (empty: the state-input variant).
+        image_size: image (height, width) in pixels, or one int for square images.
+        **overrides: any other :class:`ACTConfig` field.
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
+    kwargs: dict[str, Any] = dict(PRESETS[preset])
+    kwargs.update(cameras=cameras if isinstance(cameras, str) else tuple(cameras))
+    kwargs.update(image_size=image_size)
+    kwargs.update(overrides)
+    names = {f.name for f in dataclasses.fields(ACTConfig)}
+    unknown = sorted(set(kwargs) - names)
+    if unknown:
+        raise ValueError(f"unknown ACTConfig fields {unknown}; known: {sorted(names)}")
+    return ACTConfig(**kwargs)
