@@ -22,6 +22,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "replay warped copies of one demo and keep the successes as a dataset",
     ),
     "validate": ("oneact_gym.data.validate_cli", "check every episode file of a dataset"),
+    "hardware": (
+        "oneact_gym.envs.franka_cli",
+        "check a real robot setup (hardware check --config FILE)",
+    ),
     "run": (
         "oneact_gym.run_cli",
         "one demo -> augmented data -> trained ACT -> success rate of every ensembling mode",

@@ -1,0 +1,166 @@
+"""The benchmark: the paper's numbers, variants, aggregation, a smoke grid end to end, baselines."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+
+from oneact_gym.benchmark import (
+    BUDGETS,
+    aggregate,
+    all_variants,
+    compare,
+    load_paper_table,
+    paper_value,
+    run_benchmark,
+    write_reports,
+)
+from oneact_gym.evaluation import EvalResult
+
+TINY = replace(
+    BUDGETS["smoke"],
+    demos=(3,),
+    episodes=2,
+    steps={"push": 2},
+    n_envs=2,
+    max_steps=10,
+    variants=(
+        "baseline_fixed_k",
+        "reset_and_adaptive_k_beta_1",
+        "plain_chunking",
+        "reset_and_adaptive_k_beta_1_cutoff_2",
+    ),
+)
+
+
+def _res(k: int, n: int, resets: int = 0) -> EvalResult:
+    return EvalResult(k / n, n, k, (0.0, 1.0), [True] * k + [False] * (n - k), [10] * n,
+                      list(range(n)), [resets] * n, [0.1] * n)  # fmt: skip
+
+
+def test_paper_table_is_packaged_and_cited():
+    table = load_paper_table()
+    assert "One ACT Play" in table["source"] and "Table 1" in table["source"]
+    assert table["demos"] == [25, 50, 100, 200, 400]
+    best = "reset_and_adaptive_k_beta_1"
+    assert paper_value(table, best, "push", 400) == 99.2
+    assert paper_value(table, best, "pick_and_place", 400) == 99.6
+    assert paper_value(table, best, "stack", 400) == 78.4
+    assert paper_value(table, "baseline_fixed_k", "stack", 25) == 5.6
+    assert paper_value(table, "plain_chunking", "push", 400) is None
+    assert paper_value(table, best, "push", 3) is None
+
+
+def test_variants_cover_the_paper_ours_and_the_cutoff_sweep():
+    v = all_variants((0.25, 0.5, 1.0, 2.0))
+    assert len([n for n in v if n.startswith(("baseline", "only_", "reset_and"))]) >= 8
+    assert v["plain_chunking"][0] == "none"
+    assert v["reset_and_adaptive_k_beta_1_newest"][1]["weigh"] == "newest"
+    assert v["reset_and_adaptive_k_beta_1_cutoff_2"] == (
+        "adaptive+reset",
+        {"beta": 1.0, "cutoff": 2.0},
+    )
+    assert "reset_and_adaptive_k_beta_1_cutoff_0.5" not in v  # that is the paper's column
+    with pytest.raises(ValueError, match="unknown variants"):
+        replace(BUDGETS["smoke"], variants=("nope",))
+
+
+def test_aggregate_pools_seeds_and_compare():
+    cell = aggregate(
+        "push", 25, "baseline_fixed_k", "fixed", {0: _res(8, 10), 1: _res(6, 10)}, 29.2
+    )
+    assert cell.success_rate == pytest.approx(0.7) and cell.std_over_seeds == pytest.approx(0.1)
+    assert cell.n_episodes == 20 and cell.ci95[0] < 0.7 < cell.ci95[1]
+    assert cell.to_row()["diff_points"] == "+40.8"
+    hi = aggregate("push", 25, "a", "fixed", {0: _res(50, 50)}, None)
+    lo = aggregate("push", 25, "b", "fixed", {0: _res(5, 50)}, None)
+    mid = aggregate("push", 25, "c", "fixed", {0: _res(45, 50)}, None)
+    assert compare(hi, lo) == "yes" and compare(lo, hi) == "no"
+    assert compare(hi, mid) == "within noise"
+
+
+def test_reports_put_the_paper_beside_our_number(tmp_path):
+    cells = [
+        aggregate("stack", d, v, m, {0: _res(k, 50, 1), 1: _res(k - 5, 50, 2)},
+                  paper_value(load_paper_table(), v, "stack", d))
+        for d in (25, 400)
+        for v, m, k in (("baseline_fixed_k", "fixed", 20), ("reset_and_adaptive_k_beta_1",
+                                                            "adaptive+reset", 40))
+    ]  # fmt: skip
+    files = write_reports(cells, BUDGETS["cpu"], tmp_path, 12.0)
+    md = (tmp_path / "results.md").read_text()
+    assert "/ 78.4" in md and "beats fixed k: **yes**" in md
+    rows = list(csv.DictReader(open(files["csv"])))
+    assert {r["paper_percent"] for r in rows} >= {"78.4", "5.6"}
+    assert (tmp_path / "success_vs_demos.png").stat().st_size > 1000
+
+
+@pytest.fixture(scope="module")
+def smoke_bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    return out, run_benchmark(TINY, out, progress_bar=False)
+
+
+def test_smoke_bench_end_to_end(smoke_bench):
+    out, result = smoke_bench
+    n_variants = len(TINY.variant_table())
+    assert len(result["cells"]) == n_variants
+    for name in ("results.csv", "results.md", "success_vs_demos.png", "results_per_seed.csv"):
+        assert (out / name).is_file(), name
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == n_variants
+    assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in rows)
+    assert all(int(r["n_episodes"]) == 2 for r in rows)
+    assert json.loads((out / "results.json").read_text())["cells"]
+    # one model serves all variants
+    assert [p.name for p in (out / "models" / "push").iterdir()] == ["d3_s0"]
+
+
+def test_bench_cli_resumes_from_cells(smoke_bench):
+    out, result = smoke_bench
+    r = subprocess.run(
+        [sys.executable, "-m", "oneact_gym.cli", "bench", "--budget", "smoke", "--demos", "3",
+         "--episodes", "2", "--steps", "2", "--envs", "2", "--max-steps", "10",
+         "--variants", ",".join(TINY.variants), "--out", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("(cached)") == len(TINY.variants) and "trained in" not in r.stdout
+    assert r.stdout.strip().splitlines()[-1].startswith("oneact-gym bench smoke:")
+
+
+def test_imitation_export_and_bc_baseline(tmp_path, request):
+    pytest.importorskip("imitation")
+    push_dataset = request.getfixturevalue("push_dataset")
+    from imitation.data import serialize
+
+    from oneact_gym.baselines import BCPolicy, evaluate_bc_cached, to_trajectories
+
+    trajs = to_trajectories(push_dataset, 3)
+    assert len(trajs) == 3
+    t = trajs[0]
+    assert t.obs.ndim == 2 and len(t.obs) == len(t.acts) + 1 and t.acts.shape[1] == 4
+    serialize.save(tmp_path / "trajs", trajs)  # flattened: imitation's serializer accepts it
+    res = evaluate_bc_cached(
+        push_dataset, 3, tmp_path / "bc.json", task="push", n_batches=5, episodes=2,
+        n_envs=2, max_steps=5,
+    )  # fmt: skip
+    assert res.n_episodes == 2 and res.episode_lengths == [5, 5]
+    assert BCPolicy.__doc__
+
+
+def test_bc_without_imitation_gives_install_hint():
+    try:
+        import imitation  # noqa: F401
+    except ImportError:
+        from oneact_gym.baselines import require_imitation
+
+        with pytest.raises(ImportError, match=r"oneact-gym\[imitation\]"):
+            require_imitation()
+    else:
+        pytest.skip("imitation is installed")
