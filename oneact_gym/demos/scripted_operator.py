@@ -126,7 +126,13 @@ def _pick(op: HumanLikeOperator, obj: np.ndarray, offset: np.ndarray, rec, body:
 
 
 def _place(
-    op: HumanLikeOperator, goal: np.ndarray, offset: np.ndarray, lift: float, rec, body, release=True
+    op: HumanLikeOperator,
+    goal: np.ndarray,
+    offset: np.ndarray,
+    lift: float,
+    rec,
+    body,
+    release=True,
 ):
     start = op.hand.copy()
     yield from op.reach(start + np.array([0.0, 0.0, lift]), 0.6)
