@@ -22,6 +22,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import math
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -411,10 +412,11 @@ def _mode_table(results: Mapping[str, Any]) -> tuple[str, str]:
                 f"{r.mean_k:.4g}",
             ]
         )
+        k = f"{r.mean_k:.3g}" if math.isfinite(r.mean_k) else "-"  # plain chunking has no k
         md.append(
             f"| {m} | {100 * r.success_rate:.1f} | [{100 * r.ci95[0]:.1f}, "
             f"{100 * r.ci95[1]:.1f}] | {r.n_episodes} | {r.mean_episode_length:.1f} | "
-            f"{r.mean_resets:.2f} | {r.mean_k:.3g} |"
+            f"{r.mean_resets:.2f} | {k} |"
         )
     return buf.getvalue(), "\n".join(md) + "\n"
 

@@ -4,16 +4,11 @@ from __future__ import annotations
 
 import argparse
 
+from oneact_gym.cli import positive_int as _positive
+
 __all__ = ["add_arguments", "run"]
 
 _TASKS = ("push", "pick_and_place", "stack")
-
-
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

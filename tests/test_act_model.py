@@ -4,30 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from act_helpers import TINY, _one_torch_thread  # noqa: F401
 
 from oneact_gym.policies import ACTModel, make_config
 from oneact_gym.policies.act import kl_divergence, masked_l1, sine_embedding_2d, sine_table_1d
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Tiny models gain nothing from intra-op threads, and on a shared 2-core machine two
-    OpenMP threads per process oversubscribe the CPU (10x slower steps measured)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
-TINY = dict(
-    hidden_dim=32,
-    n_heads=2,
-    dim_feedforward=64,
-    n_encoder_layers=1,
-    n_vae_encoder_layers=1,
-    chunk_size=8,
-    latent_dim=8,
-)
 
 
 def test_state_model_shapes_and_z_zero_at_inference():
