@@ -17,12 +17,10 @@ Units: metres and seconds throughout.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
 import os
-import secrets
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -31,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from oneact_gym._io import atomic_write
 
 __all__ = [
     "TASK_ANCHORS",
@@ -597,18 +597,7 @@ class Demonstration:
                 text = json.dumps(value, allow_nan=False)
             parts.append(f"  {json.dumps(key)}: {text}")
         payload = "{\n" + ",\n".join(parts) + "\n}\n"
-        # A plain open(..., "x") (not mkstemp) so the file gets the usual umask permissions.
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-        try:
-            with open(tmp, "x", encoding="utf-8") as f:
-                f.write(payload)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+        atomic_write(path, lambda tmp: Path(tmp).write_text(payload, encoding="utf-8"))
         return path
 
     @classmethod

@@ -434,7 +434,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
                     f"{out}: was made with {key}={old.get(key)!r}, this run has {meta[key]!r}; "
                     "rerun with the same arguments to resume, or choose a new --out folder"
                 )
-        for tmp in out.glob(".episode_*.tmp"):
+        for tmp in out.glob(".*.tmp"):
             tmp.unlink()
         files = list_episodes(out)
         have, next_attempt = 0, 0

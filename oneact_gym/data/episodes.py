@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,8 @@ from typing import Any
 
 import h5py
 import numpy as np
+
+from oneact_gym._io import atomic_write
 
 __all__ = [
     "DATASET_VERSION",
@@ -119,11 +120,9 @@ def write_episode(
     into place, so readers (and a resumed run) only ever see complete files.
     """
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     final = episode_path(directory, index)
-    fd, tmp = tempfile.mkstemp(prefix=f".episode_{index}.", suffix=".tmp", dir=directory)
-    os.close(fd)
-    try:
+
+    def write(tmp: str) -> None:
         with h5py.File(tmp, "w") as f:
             obs = f.create_group("observations")
             obs.create_dataset("qpos", data=episode.qpos.astype(np.float32))
@@ -142,14 +141,8 @@ def write_episode(
             for key, value in episode.attrs.items():
                 f.attrs[key] = value
             f.attrs.setdefault("version", DATASET_VERSION)
-            f.flush()
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, final)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    atomic_write(final, write)
     return final
 
 
@@ -199,10 +192,8 @@ def write_meta(directory: str | os.PathLike, meta: Mapping[str, Any]) -> Path:
     """Write ``meta.json`` atomically."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    final = directory / "meta.json"
-    tmp = directory / ".meta.json.tmp"
-    tmp.write_text(json.dumps(dict(meta), indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, final)
+    text = json.dumps(dict(meta), indent=2, sort_keys=True) + "\n"
+    final = atomic_write(directory / "meta.json", lambda tmp: Path(tmp).write_text(text))
     return final
 
 

@@ -20,7 +20,6 @@ import contextlib
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -30,6 +29,7 @@ import torch
 from gymnasium import spaces
 from torch import Tensor
 
+from oneact_gym._io import atomic_write
 from oneact_gym.policies.act import ACTModel, kl_divergence, masked_l1
 from oneact_gym.policies.config import ACTConfig, make_config
 from oneact_gym.policies.dataset import ChunkBatch, ChunkDataset
@@ -71,18 +71,7 @@ def resolve_device(device: str | torch.device) -> torch.device:
 
 def _atomic_write_bytes(path: Path, write: Any) -> None:
     """Call ``write(tmp_path)`` then fsync and rename onto ``path`` (atomic on POSIX)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, write)
 
 
 @contextlib.contextmanager
