@@ -919,12 +919,7 @@ class FrankaEnv(gym.Env):
             raise RuntimeError("the env is closed")
         self.connect()
         if options:
-            unknown = [k for k in options if k not in self.spec_task.bodies]
-            if unknown:
-                raise ValueError(
-                    f"reset options {unknown} are not bodies of task {self.task_name!r}: "
-                    f"use {list(self.spec_task.bodies)}"
-                )
+            options = self.spec_task.check_placement(options)
         self._safe_robot_stop()
         self._clear_errors_for_reset()
         self.robot.home()

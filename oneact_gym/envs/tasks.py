@@ -70,6 +70,26 @@ class TaskSpec:
     record_steps: int
     max_episode_steps: int
 
+    def check_placement(self, options: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """Validate ``reset(options=...)``: anchor body -> finite ``[x, y, z]`` [m].
+
+        Raises:
+            ValueError: a key that is not one of :attr:`bodies`, or a bad position.
+        """
+        unknown = [k for k in options if k not in self.bodies]
+        if unknown:
+            raise ValueError(
+                f"reset options {unknown} are not bodies of task {self.name!r}: "
+                f"use {list(self.bodies)}"
+            )
+        out = {}
+        for body, xyz in options.items():
+            xyz = np.asarray(xyz, dtype=np.float64)
+            if xyz.shape != (3,) or not np.all(np.isfinite(xyz)):
+                raise ValueError(f"reset option {body!r} must be a finite [x, y, z] in metres")
+            out[body] = xyz
+        return out
+
 
 TASKS: dict[str, TaskSpec] = {
     "push": TaskSpec("push", ("object", "target"), ("object",), ("target",), 0.05, 50, 100),
@@ -314,17 +334,7 @@ class OneActTaskEnv(gym.Env, RecordConstructorArgs):
         self.task.np_random = self.np_random
         positions = self._sample_scene()
         if options:
-            unknown = [k for k in options if k not in self.spec_task.bodies]
-            if unknown:
-                raise ValueError(
-                    f"reset options {unknown} are not bodies of task {self.task_name!r}: "
-                    f"use {list(self.spec_task.bodies)}"
-                )
-            for body, xyz in options.items():
-                xyz = np.asarray(xyz, dtype=np.float64)
-                if xyz.shape != (3,) or not np.all(np.isfinite(xyz)):
-                    raise ValueError(f"reset option {body!r} must be a finite [x, y, z] in metres")
-                positions[body] = xyz
+            positions.update(self.spec_task.check_placement(options))
         with self.sim.no_rendering():
             self.sim.restore_state(self._initial_state)
             self.robot.set_joint_angles(self._neutral)
