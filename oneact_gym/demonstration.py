@@ -487,15 +487,9 @@ class Demonstration:
         (floats by their shortest round-trip repr). ``source`` and ``metadata`` are left out, so
         the same recording imported from two paths hashes the same.
         """
-        content = {
-            "hash": "oneact-gym-demo-content/1",
-            "task": self.task,
-            "times": self.times.tolist(),
-            "ee_positions": self.ee_positions.tolist(),
-            "gripper_widths": self.gripper_widths.tolist(),
-            "anchors": [a.to_json() for a in self.anchors],
-            "end_wait_portion": self.end_wait_portion,
-        }
+        skip = ("format", "version", "source", "metadata")
+        content = {k: v for k, v in self.to_dict().items() if k not in skip}
+        content["hash"] = "oneact-gym-demo-content/1"
         text = json.dumps(content, sort_keys=True, separators=(",", ":"), allow_nan=False)
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 

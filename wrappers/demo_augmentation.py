@@ -151,6 +151,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
                 "use the matching env or demo"
             )
         self.demo = demo
+        self._demo_hash = demo.hash()  # written into every episode: compute it once
         self.replay_steps = int(replay_steps or base.spec_task.record_steps)
         if self.replay_steps < 2:
             raise ValueError(f"replay_steps must be >= 2 control steps, got {replay_steps}")
@@ -268,7 +269,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
                 "seed": int(seed),
                 "success": accepted,
                 "final_error_m": error,
-                "demo_hash": self.demo.hash(),
+                "demo_hash": self._demo_hash,
                 "version": DATASET_VERSION,
                 "control_period_s": _control_period(base),
             },
@@ -402,7 +403,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
             "smoothing_m": self.smoothing,
             "seed": int(seed),
             "demo_source": self.demo.source,
-            "demo_hash": self.demo.hash(),
+            "demo_hash": self._demo_hash,
             "attempts": 0,
             "next_attempt": 0,
             "n_episodes": 0,
