@@ -40,7 +40,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default=None)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1)")
     parser.add_argument("--list-variants", action="store_true", help="print the variants and exit")
-    parser.add_argument("--no-progress", action="store_true", help="hide progress output")
+    parser.add_argument(
+        "--no-progress", action="store_true", help="hide progress bars (stage lines stay)"
+    )
+    parser.add_argument(
+        "--quiet", action="store_true", help="print only the final summary (implies --no-progress)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -79,7 +84,9 @@ def run(args: argparse.Namespace) -> int:
 
     set_torch_threads(args.threads, cfg.device)
     out = Path(args.out or f"bench_{args.budget}")
-    result = run_benchmark(cfg, out, progress_bar=not args.no_progress)
+    result = run_benchmark(
+        cfg, out, progress_bar=not (args.no_progress or args.quiet), verbose=not args.quiet
+    )
     print(Path(result["files"]["md"]).read_text())
     print(
         f"oneact-gym bench {args.budget}: {len(result['cells'])} cells "

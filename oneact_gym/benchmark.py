@@ -291,9 +291,14 @@ def compare(a: CellResult, b: CellResult) -> str:
 
 
 # ---------------------------------------------------------------------- running
-def run_benchmark(config: BenchConfig, out: str | Any, progress_bar: bool = True) -> dict[str, Any]:
+def run_benchmark(
+    config: BenchConfig, out: str | Any, progress_bar: bool = True, verbose: bool | None = None
+) -> dict[str, Any]:
     """Run (or resume) the grid and write ``results.csv``, ``results_per_seed.csv``,
     ``results.md``, ``results.json`` and ``success_vs_demos.png`` under ``out``.
+
+    ``progress_bar`` shows tqdm bars; ``verbose`` prints one line per model and cell (default:
+    the same as ``progress_bar``, so library callers that turn the bars off get a silent run).
 
     Returns ``{"cells": [CellResult, ...], "wall_time_s", "files"}``.
     """
@@ -304,7 +309,7 @@ def run_benchmark(config: BenchConfig, out: str | Any, progress_bar: bool = True
     paper = load_paper_table()
     per_seed: dict[tuple[str, int, str], dict[int, Any]] = {}
     modes: dict[str, str] = {v: m for v, (m, _) in variants.items()}
-    say = _say if progress_bar else _quiet
+    say = _say if (progress_bar if verbose is None else verbose) else _quiet
     cameras = () if config.obs == "state" else None
     env_pool = _EnvPool(min(config.n_envs, config.episodes), config.env_kwargs())
     try:

@@ -73,6 +73,9 @@ class RunConfig:
         max_steps: cap on evaluation episode length [steps] (``None``: the env's time limit).
         device: torch device (``"auto"``: CUDA if available).
         progress_bar: show progress bars.
+        verbose: print one line per stage and per evaluated mode (``None``: the same as
+            ``progress_bar``; the CLI keeps them with ``--no-progress`` so a log file of a long
+            run shows where it is).
     """
 
     task: str = "push"
@@ -94,11 +97,15 @@ class RunConfig:
     max_steps: int | None = None
     device: str = "auto"
     progress_bar: bool = True
+    verbose: bool | None = None
     extra_train_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from oneact_gym.envs import ENV_IDS
         from oneact_gym.wrappers import ENSEMBLE_MODES
+
+        if self.verbose is None:
+            self.verbose = self.progress_bar
 
         if self.task not in ENV_IDS:
             raise ValueError(f"task must be one of {sorted(ENV_IDS)}, got {self.task!r}")
@@ -174,8 +181,8 @@ def _key(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _log(msg: str, progress: bool) -> None:
-    if progress:
+def _log(msg: str, verbose: bool) -> None:
+    if verbose:
         print(msg, flush=True)
 
 
@@ -476,7 +483,7 @@ def _evaluate_modes(
             eval_s += res.wall_time_s
             log_to_tensorboard(res, out / "runs", f"eval_{mode.replace('+', '_')}", trained_steps)
         results[mode] = res
-        _log(f"      {mode:>15}: {res.summary()}{' (cached)' if cached else ''}", progress)
+        _log(f"      {mode:>15}: {res.summary()}{' (cached)' if cached else ''}", cfg.verbose)
     return eval_s
 
 
@@ -502,7 +509,7 @@ def run_pipeline(config: RunConfig) -> dict[str, Any]:
 
     # 1. augment
     data_dir = out / "data"
-    _log(f"[1/4] augment: {cfg.n_demos} {cfg.task} demos -> {data_dir}", progress)
+    _log(f"[1/4] augment: {cfg.n_demos} {cfg.task} demos -> {data_dir}", cfg.verbose)
     info = ensure_dataset(
         cfg.task,
         data_dir,
@@ -516,9 +523,9 @@ def run_pipeline(config: RunConfig) -> dict[str, Any]:
     )
     if not info["skipped"]:
         stages["augment_s"] = info["wall_time_s"]
-        _log(f"      {info['summary']}", progress)
+        _log(f"      {info['summary']}", cfg.verbose)
     else:
-        _log(f"      skipped: {info['n_episodes']} valid episodes already there", progress)
+        _log(f"      skipped: {info['n_episodes']} valid episodes already there", cfg.verbose)
     meta = read_meta(data_dir)
     _write_json(out / "dataset_meta.json", meta)
     _write_json(out / "stages.json", stages)
@@ -527,7 +534,7 @@ def run_pipeline(config: RunConfig) -> dict[str, Any]:
     cameras = () if cfg.obs == "state" else None
     dataset = load_dataset_subset(data_dir, cfg.n_demos, cameras=cameras)
     model_dir = out / "model"
-    _log(f"[2/4] train: ACT preset {cfg.preset}, {cfg.steps} steps -> {model_dir}", progress)
+    _log(f"[2/4] train: ACT preset {cfg.preset}, {cfg.steps} steps -> {model_dir}", cfg.verbose)
     policy, tinfo = ensure_policy(
         dataset,
         model_dir,
@@ -545,14 +552,14 @@ def run_pipeline(config: RunConfig) -> dict[str, Any]:
     if not tinfo["skipped"]:
         stages["train_s"] = tinfo["wall_time_s"]
     else:
-        _log("      skipped: the trained policy is already there", progress)
+        _log("      skipped: the trained policy is already there", cfg.verbose)
     _write_json(out / "stages.json", stages)
 
     # 3. evaluate
     _log(
         f"[3/4] evaluate: {len(cfg.modes)} modes x {cfg.episodes} episodes "
         f"(seeds {cfg.eval_seed}..{cfg.eval_seed + cfg.episodes - 1})",
-        progress,
+        cfg.verbose,
     )
     wkey = weights_key(model_dir)
     results: dict[str, Any] = {}
@@ -598,7 +605,7 @@ def run_pipeline(config: RunConfig) -> dict[str, Any]:
     atomic_write_text(out / "results.md", md)
     _plot_modes(results, out / "success_by_mode.png", f"{cfg.task}, {cfg.n_demos} demos")
     _write_json(out / "results.json", payload)
-    _log(f"[4/4] report: {out}/results.md", progress)
+    _log(f"[4/4] report: {out}/results.md", cfg.verbose)
     return payload
 
 

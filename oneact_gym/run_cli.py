@@ -49,7 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--threads", type=_positive, default=None, help="torch CPU threads (default: 1 on CPU)"
     )
-    parser.add_argument("--no-progress", action="store_true", help="hide progress output")
+    parser.add_argument(
+        "--no-progress", action="store_true", help="hide progress bars (stage lines stay)"
+    )
+    parser.add_argument(
+        "--quiet", action="store_true", help="print only the final summary (implies --no-progress)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
         videos=max(0, args.videos),
         max_steps=args.max_steps,
         device=args.device,
-        progress_bar=not args.no_progress,
+        progress_bar=not (args.no_progress or args.quiet),
+        verbose=not args.quiet,
     )
     set_torch_threads(args.threads, args.device)
     payload = run_pipeline(cfg)

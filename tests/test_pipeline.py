@@ -92,6 +92,17 @@ def test_cli_run_resumes_and_prints_summary(tiny_run):
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1].startswith("oneact-gym run push: 3 demos")
     assert json.loads((out / "results.json").read_text())["modes"] == first["modes"]
+    # --no-progress hides the bars only: a log file still shows each stage
+    assert "[2/4] train" in r.stdout and r.stdout.count("(cached)") == 2
+    quiet = subprocess.run(
+        [sys.executable, "-m", "oneact_gym.cli", "run", *TINY_CLI, "--quiet", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert quiet.returncode == 0, quiet.stderr
+    lines = quiet.stdout.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("oneact-gym run push: 3 demos")
 
 
 def test_cli_bad_mode_is_one_line(tmp_path):
