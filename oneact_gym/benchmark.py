@@ -211,6 +211,9 @@ class CellResult:
         mean_resets: ensembling resets per episode (NaN without diagnostics).
         mean_k: mean position k (NaN where undefined).
         paper: the paper's number [%] or ``None``.
+        outcomes: ``(training seed, scene seed) -> success`` of every pooled episode, so two
+            cells of the same models and scenes can be compared pair by pair
+            (:func:`compare_paired`).
     """
 
     task: str
@@ -225,6 +228,7 @@ class CellResult:
     mean_resets: float
     mean_k: float
     paper: float | None
+    outcomes: dict[tuple[int, int], bool] = field(default_factory=dict, repr=False)
 
     def to_row(self) -> dict[str, Any]:
         """A flat CSV row (rates in [0, 1], the paper's number in percent)."""
@@ -277,7 +281,27 @@ def aggregate(
         mean_resets=float(np.mean(resets)) if resets else math.nan,
         mean_k=float(np.mean(ks)) if ks else math.nan,
         paper=paper,
+        outcomes={
+            (int(s), int(scene)): bool(ok)
+            for s, r in per_seed.items()
+            for scene, ok in zip(r.seeds, r.successes, strict=True)
+        },
     )
+
+
+def compare_paired(a: CellResult, b: CellResult) -> tuple[int, int, int, float]:
+    """Compare two cells episode by episode on the (training seed, scene) pairs they share.
+
+    Same model and same scene isolate the ensembling variant, so this is a stronger test than
+    overlapping intervals. Returns ``(n_pairs, only_a, only_b, p)``: shared pairs, pairs only
+    ``a`` / only ``b`` solved, and the exact McNemar p-value (1.0 without shared pairs).
+    """
+    from oneact_gym.evaluation import mcnemar_exact
+
+    shared = a.outcomes.keys() & b.outcomes.keys()
+    only_a = sum(a.outcomes[k] and not b.outcomes[k] for k in shared)
+    only_b = sum(b.outcomes[k] and not a.outcomes[k] for k in shared)
+    return len(shared), only_a, only_b, mcnemar_exact(only_a, only_b)
 
 
 def compare(a: CellResult, b: CellResult) -> str:
@@ -478,12 +502,12 @@ def _csv(rows: Sequence[Mapping[str, Any]]) -> str:
     return buf.getvalue()
 
 
-def _fmt_cell(c: CellResult) -> str:
+def _fmt_cell(c: CellResult, paper: bool = True) -> str:
     ours = f"{100 * c.success_rate:.1f}"
     if len(c.per_seed) > 1:
         ours += f"±{100 * c.std_over_seeds:.1f}"
     ours += f" [{100 * c.ci95[0]:.0f}-{100 * c.ci95[1]:.0f}]"
-    return ours + (f" / {c.paper:.1f}" if c.paper is not None else "")
+    return ours + (f" / {c.paper:.1f}" if paper and c.paper is not None else "")
 
 
 def markdown_report(cells: Sequence[CellResult], config: BenchConfig, wall_time_s: float) -> str:
@@ -525,10 +549,17 @@ def markdown_report(cells: Sequence[CellResult], config: BenchConfig, wall_time_
             a = by.get((task, d, "reset_and_adaptive_k_beta_1"))
             b = by.get((task, d, "baseline_fixed_k"))
             if a and b:
+                n, only_a, only_b, p = compare_paired(a, b)
+                paired = (
+                    f"; paired on the same {n} (model, scene) pairs: only reset+adaptive "
+                    f"succeeded {only_a}, only fixed k {only_b}, exact McNemar p = {p:.3g}"
+                    if n
+                    else ""
+                )
                 verdicts.append(
                     f"- {task}, {d} demos: reset+adaptive (beta 1) "
-                    f"{100 * a.success_rate:.1f} vs fixed k {100 * b.success_rate:.1f} -> "
-                    f"beats fixed k: **{compare(a, b)}**"
+                    f"{_fmt_cell(a, paper=False)} vs fixed k {_fmt_cell(b, paper=False)}"
+                    f" -> beats fixed k: **{compare(a, b)}** (intervals){paired}"
                 )
     if verdicts:
         lines += ["## Does reset+adaptive (beta 1) beat fixed k?", "", *verdicts, ""]

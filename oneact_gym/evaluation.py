@@ -56,6 +56,24 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return lo, hi
 
 
+def mcnemar_exact(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value for paired success flags.
+
+    ``only_a``: pairs (same scene, same model) where only A succeeded; ``only_b``: only B. The
+    pairs where both or neither succeeded carry no information. Under "A and B are equally
+    good" the ``only_a + only_b`` discordant pairs split like fair coin flips, so the p-value is
+    the two-sided binomial tail ``min(1, 2 P[X <= min(only_a, only_b)])``, X ~ Bin(n, 1/2).
+    Returns 1.0 with no discordant pair.
+    """
+    if only_a < 0 or only_b < 0:
+        raise ValueError(f"counts must be >= 0, got {only_a}, {only_b}")
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1)) / 2**n
+    return min(1.0, 2.0 * tail)
+
+
 @dataclass
 class EvalResult:
     """What :func:`evaluate_success` measured.

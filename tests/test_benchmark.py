@@ -15,12 +15,13 @@ from oneact_gym.benchmark import (
     aggregate,
     all_variants,
     compare,
+    compare_paired,
     load_paper_table,
     paper_value,
     run_benchmark,
     write_reports,
 )
-from oneact_gym.evaluation import EvalResult
+from oneact_gym.evaluation import EvalResult, mcnemar_exact
 
 TINY = replace(
     BUDGETS["smoke"],
@@ -84,6 +85,37 @@ def test_aggregate_pools_seeds_and_compare():
     assert compare(hi, mid) == "within noise"
 
 
+def test_mcnemar_exact_matches_the_binomial_tail():
+    assert mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(3, 3) == 1.0
+    assert mcnemar_exact(5, 0) == pytest.approx(2 / 32)  # 2 * 0.5**5
+    assert mcnemar_exact(0, 5) == mcnemar_exact(5, 0)
+    assert mcnemar_exact(8, 2) == pytest.approx(2 * (1 + 10 + 45) / 1024)
+    assert mcnemar_exact(30, 0) < 1e-8
+    with pytest.raises(ValueError):
+        mcnemar_exact(-1, 2)
+
+
+def _flags(flags: list[bool], scenes: list[int]) -> EvalResult:
+    n = len(flags)
+    return EvalResult(sum(flags) / n, n, sum(flags), (0.0, 1.0), flags, [10] * n, scenes,
+                      [0] * n, [0.1] * n)  # fmt: skip
+
+
+def test_compare_paired_counts_only_shared_model_scene_pairs():
+    a = aggregate("stack", 100, "a", "adaptive+reset",
+                  {0: _flags([True, True, False, True], [7, 8, 9, 10]),
+                   1: _flags([True, False], [7, 8])}, None)  # fmt: skip
+    b = aggregate("stack", 100, "b", "fixed",
+                  {0: _flags([False, True, True], [7, 8, 9]),
+                   1: _flags([False, False], [7, 8])}, None)  # fmt: skip
+    # shared: (0,7) a only, (0,8) both, (0,9) b only, (1,7) a only, (1,8) neither; (0,10) unpaired
+    assert compare_paired(a, b) == (5, 2, 1, 1.0)
+    assert compare_paired(b, a)[1:3] == (1, 2)
+    many_a = aggregate("push", 25, "a", "none", {0: _flags([True] * 12, list(range(12)))}, None)
+    many_b = aggregate("push", 25, "b", "none", {0: _flags([False] * 12, list(range(12)))}, None)
+    assert compare_paired(many_a, many_b) == (12, 12, 0, pytest.approx(2 / 4096))
+
+
 def test_reports_put_the_paper_beside_our_number(tmp_path):
     cells = [
         aggregate("stack", d, v, m, {0: _res(k, 50, 1), 1: _res(k - 5, 50, 2)},
@@ -95,6 +127,8 @@ def test_reports_put_the_paper_beside_our_number(tmp_path):
     files = write_reports(cells, BUDGETS["cpu"], tmp_path, 12.0)
     md = (tmp_path / "results.md").read_text()
     assert "/ 78.4" in md and "beats fixed k: **yes**" in md
+    paired = "paired on the same 100 (model, scene) pairs: only reset+adaptive succeeded 40, "
+    assert paired + "only fixed k 0" in md
     rows = list(csv.DictReader(open(files["csv"])))
     assert {r["paper_percent"] for r in rows} >= {"78.4", "5.6"}
     assert (tmp_path / "success_vs_demos.png").stat().st_size > 1000
