@@ -40,6 +40,14 @@ __all__ = [
 TASKS: tuple[str, ...] = ("push", "pick_and_place", "stack")
 DEMOS: tuple[int, ...] = (25, 50, 100, 200, 400)
 CUTOFF_SWEEP: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0)
+
+#: The questions the report answers pair by pair (variant A, variant B, what "A beats B" asks).
+PAIRED_QUESTIONS: tuple[tuple[str, str, str], ...] = (
+    ("reset_and_adaptive_k_beta_1", "baseline_fixed_k", "the paper's method vs ACT's ensembling"),
+    ("plain_chunking", "reset_and_adaptive_k_beta_1", "no ensembling vs the paper's method"),
+    ("reset_and_adaptive_k_beta_1", "only_adaptive_k_beta_1", "do resets add to adaptive k?"),
+    ("only_reset", "baseline_fixed_k", "do resets add to fixed k?"),
+)
 EVAL_SEED = 200_000
 """First evaluation scene seed of the bench (no augmentation attempt uses seeds this large)."""
 
@@ -563,7 +571,38 @@ def markdown_report(cells: Sequence[CellResult], config: BenchConfig, wall_time_
                 )
     if verdicts:
         lines += ["## Does reset+adaptive (beta 1) beat fixed k?", "", *verdicts, ""]
+    lines += _paired_table(by, demos)
     return "\n".join(lines)
+
+
+def _paired_table(by: Mapping[tuple[str, int, str], CellResult], demos: Sequence[int]) -> list[str]:
+    """The :data:`PAIRED_QUESTIONS` as one Markdown table (only cells present in ``by``)."""
+    rows = []
+    for va, vb, question in PAIRED_QUESTIONS:
+        for task in dict.fromkeys(t for t, _, _ in by):
+            for d in demos:
+                a, b = by.get((task, d, va)), by.get((task, d, vb))
+                if not (a and b):
+                    continue
+                n, only_a, only_b, p = compare_paired(a, b)
+                if n:
+                    rows.append(
+                        f"| {question} | {task} | {d} | {100 * a.success_rate:.1f} | "
+                        f"{100 * b.success_rate:.1f} | {n} | {only_a} | {only_b} | {p:.3g} |"
+                    )
+    if not rows:
+        return []
+    return [
+        "## Paired comparisons",
+        "",
+        "Same models, same scenes: `only A` / `only B` count the (model, scene) pairs that only "
+        "A / only B solved; p is the two-sided exact McNemar test.",
+        "",
+        "| question (A vs B) | task | demos | A [%] | B [%] | pairs | only A | only B | p |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 def plot_success_vs_demos(cells: Sequence[CellResult], path: str | Path) -> None:

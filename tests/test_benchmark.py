@@ -129,6 +129,8 @@ def test_reports_put_the_paper_beside_our_number(tmp_path):
     assert "/ 78.4" in md and "beats fixed k: **yes**" in md
     paired = "paired on the same 100 (model, scene) pairs: only reset+adaptive succeeded 40, "
     assert paired + "only fixed k 0" in md
+    row = "| the paper's method vs ACT's ensembling | stack | 400 | 75.0 | 35.0 | 100 | 40 | 0 |"
+    assert row in md and "## Paired comparisons" in md
     rows = list(csv.DictReader(open(files["csv"])))
     assert {r["paper_percent"] for r in rows} >= {"78.4", "5.6"}
     assert (tmp_path / "success_vs_demos.png").stat().st_size > 1000
