@@ -29,9 +29,11 @@ import numpy as np
 
 __all__ = [
     "BUDGETS",
+    "PAIRED_QUESTIONS",
     "BenchConfig",
     "CellResult",
     "all_variants",
+    "compare_paired",
     "load_paper_table",
     "paper_value",
     "run_benchmark",

@@ -32,6 +32,7 @@ __all__ = [
     "EvalResult",
     "evaluate_success",
     "log_to_tensorboard",
+    "mcnemar_exact",
     "stack_observations",
     "wilson_interval",
 ]
