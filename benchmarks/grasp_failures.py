@@ -64,12 +64,14 @@ def main() -> None:
 
     bench = Path(args.bench)
     variants = all_variants()
-    cells = {
-        v: json.loads((bench / "cells" / args.task / args.model / f"{v}.json").read_text())[
-            "result"
-        ]
-        for v in (args.a, args.b)
-    }
+    cells = {}
+    for v in (args.a, args.b):
+        if v not in variants:
+            raise SystemExit(f"unknown variant {v!r}; see `oneact-gym bench --list-variants`")
+        path = bench / "cells" / args.task / args.model / f"{v}.json"
+        if not path.is_file():
+            raise SystemExit(f"{path}: no such cell; run the bench for this model first")
+        cells[v] = json.loads(path.read_text())["result"]
     a, b = cells[args.a], cells[args.b]
     if a["seeds"] != b["seeds"]:
         raise SystemExit("the two cells were not evaluated on the same scenes")
