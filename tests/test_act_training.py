@@ -15,6 +15,8 @@ from oneact_gym.policies.synthetic import write_synthetic_dataset
 from oneact_gym.policies.training import checkpoint_path
 
 QUIET = dict(progress_bar=False, tensorboard_log=None)
+TINY_SET = ["--set", "hidden_dim=32", "n_heads=2", "dim_feedforward=64", "chunk_size=8"]
+"""`oneact-gym train` overrides for a model small enough to train in seconds."""
 
 
 @pytest.fixture(scope="module")
@@ -247,11 +249,7 @@ def test_cli_train_then_load(tmp_path, capsys):
         "--preset",
         "cpu",
         "--no-progress",
-        "--set",
-        "hidden_dim=32",
-        "n_heads=2",
-        "dim_feedforward=64",
-        "chunk_size=8",
+        *TINY_SET,
         "--batch-size",
         "8",
     ]
@@ -360,11 +358,7 @@ def test_sigkill_during_cli_training_then_resume(tmp_path):
         "--checkpoint-every",
         "20",
         "--no-progress",
-        "--set",
-        "hidden_dim=32",
-        "n_heads=2",
-        "dim_feedforward=64",
-        "chunk_size=8",
+        *TINY_SET,
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     ckpt = checkpoint_path(out)
