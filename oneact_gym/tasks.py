@@ -60,6 +60,10 @@ class TaskSpec:
             none shipped; bring your own with ``--demo``).
         env_kwargs: keyword arguments the registered env id passes to ``entry_point``.
         description: one line for ``--help`` and docs.
+        push_segments: anchor bodies whose incoming segment is a push: the warp turns it rigidly
+            and stretches it only along its direction (:func:`oneact_gym.warp.push_warp_points`)
+            instead of the paper's uniform scale, so the hand's contact offset behind the block
+            and its heights keep their recorded size (``()``: the paper's warp everywhere).
     """
 
     name: str
@@ -74,6 +78,7 @@ class TaskSpec:
     bundled_demo: str | None = None
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
+    push_segments: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name or not self.name.isidentifier():
@@ -89,6 +94,8 @@ class TaskSpec:
             raise ValueError(f"TaskSpec({self.name!r}).success_threshold_m must be > 0 metres")
         if self.record_steps < 2 or self.max_episode_steps < 1:
             raise ValueError(f"TaskSpec({self.name!r}): record_steps >= 2, max_episode_steps >= 1")
+        if any(b not in self.bodies for b in self.push_segments):
+            raise ValueError(f"TaskSpec({self.name!r}).push_segments must name bodies")
         if ":" not in self.entry_point:
             raise ValueError(f"TaskSpec({self.name!r}).entry_point must be 'module:callable'")
 
@@ -288,6 +295,7 @@ _FETCH_PUSH = TaskSpec(
     max_episode_steps=100,
     bundled_demo="fetch_push.json",
     description="Fetch (gymnasium-robotics, MuJoCo) pushes a block with a closed gripper",
+    push_segments=("target",),
 )
 _BUILTIN = (
     *_BUILTIN,
@@ -298,5 +306,6 @@ _BUILTIN = (
         env_id="OneAct/FetchPickAndPlace-v0",
         bundled_demo="fetch_pick_and_place.json",
         description="Fetch (gymnasium-robotics, MuJoCo) picks a block and places it on a goal",
+        push_segments=(),
     ),
 )

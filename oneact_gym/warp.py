@@ -38,6 +38,8 @@ __all__ = [
     "warp_matrix",
     "apply_transform",
     "segment_transforms",
+    "push_reach",
+    "push_warp_points",
     "warp_demo",
     "resample_plan",
 ]
@@ -171,6 +173,63 @@ def apply_transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
     return pts @ matrix[:3, :3].T + matrix[:3, 3]
 
 
+def push_warp_points(
+    rec_start: np.ndarray,
+    rec_end: np.ndarray,
+    new_start: np.ndarray,
+    new_end: np.ndarray,
+    points: np.ndarray,
+    reach: float | None = None,
+) -> np.ndarray:
+    """Warp a push segment's points [m] (N, 3): turned rigidly, stretched along the push only.
+
+    The paper's uniform scale ``s`` also scales what must keep its size in a push: the hand's
+    contact offset ``c`` behind the block (the block then stops ``(1 - s) c`` off the goal) and
+    its heights over the table. Here, in the frame of the recorded direction ``d``, a point's
+    coordinate ``x = (p - rec_start) . d`` is stretched by ``x' = x (L + D) / L`` on
+    ``0 <= x <= L`` and shifted by ``D`` beyond, where ``L`` is ``reach`` (default: the
+    furthest the points reach along ``d``, :func:`push_reach`) and
+    ``D = |new_end - new_start| - |rec_end - rec_start|``. Points behind the start (``x < 0``:
+    backing off behind the block) and every offset across ``d`` keep their recorded size. Then
+    the segment is turned by :func:`rotation_keeping_up` and moved so that ``rec_start`` lands
+    on ``new_start``. So a hand that ends ``c`` short of ``rec_end`` ends ``c`` short of
+    ``new_end``; ``rec_end`` itself lands on ``new_end`` when ``L <= |rec_end - rec_start|``.
+    A push shorter than the recorded contact offset (``L + D <= 0``) keeps the hand at the
+    start (the replay then fails its success check rather than raising).
+
+    Raises:
+        ValueError: as :func:`warp_matrix` (short or degenerate segments, bad inputs).
+    """
+    warp_matrix(rec_start, rec_end, new_start, new_end)  # the same input checks
+    r_s, r_g = _vec3(rec_start, "rec_start"), _vec3(rec_end, "rec_end")
+    g_s, g_g = _vec3(new_start, "new_start"), _vec3(new_end, "new_end")
+    r_len = float(np.linalg.norm(r_g - r_s))
+    d = (r_g - r_s) / r_len
+    rel = np.asarray(points, dtype=np.float64).reshape(-1, 3) - r_s
+    x = rel @ d
+    if reach is None:
+        reach = push_reach(r_s, r_g, rel + r_s)
+    extra = float(np.linalg.norm(g_g - g_s)) - r_len
+    if reach + extra <= 0.0:  # a push shorter than the contact offset: never move forward
+        shift = np.where(x <= 0.0, 0.0, -x)
+    elif reach > 0.0:
+        shift = np.where(x <= 0.0, 0.0, np.where(x <= reach, x * extra / reach, extra))
+    else:
+        shift = np.where(x <= 0.0, 0.0, extra)
+    stretched = rel + shift[:, None] * d
+    rot = rotation_keeping_up(r_g - r_s, g_g - g_s)
+    return stretched @ rot.T + g_s
+
+
+def push_reach(rec_start: np.ndarray, rec_end: np.ndarray, points: np.ndarray) -> float:
+    """How far [m] ``points`` (N, 3) go along ``rec_start -> rec_end`` from ``rec_start`` (>= 0)."""
+    r_s = np.asarray(rec_start, dtype=np.float64)
+    d = np.asarray(rec_end, dtype=np.float64) - r_s
+    d = d / np.linalg.norm(d)
+    x = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - r_s) @ d
+    return float(max(x.max(initial=0.0), 0.0))
+
+
 # --------------------------------------------------------------------------- whole demo
 def _live_points(demo: Demonstration, live_positions: Mapping[str, object]) -> list[np.ndarray]:
     bodies = ("ee", *get_task(demo.task).anchors)
@@ -235,6 +294,26 @@ def _blend_weights(demo: Demonstration, blend_steps: int) -> np.ndarray:
     return weights
 
 
+def _apply_push_segments(
+    demo: Demonstration, live_positions: Mapping[str, object], per_seg: np.ndarray
+) -> None:
+    """Replace, in ``per_seg`` (S, T, 3), the warp of the task's push segments (in place)."""
+    push = get_task(demo.task).push_segments
+    if not push:
+        return
+    live = _live_points(demo, live_positions)
+    rec = [demo.ee_positions[0], *(a.position for a in demo.anchors)]
+    ids = demo.segment_ids()
+    for i, (_, _, _, end_body) in enumerate(demo.segments()):
+        if end_body in push:
+            # The reach comes from the segment's own samples; every sample is mapped, since
+            # the blend windows at a boundary read the neighbouring segment's warp too.
+            reach = push_reach(rec[i], rec[i + 1], demo.ee_positions[ids == i])
+            per_seg[i] = push_warp_points(
+                rec[i], rec[i + 1], live[i], live[i + 1], demo.ee_positions, reach=reach
+            )
+
+
 @overload
 def warp_demo(
     demo: Demonstration,
@@ -290,6 +369,7 @@ def warp_demo(
     transforms = segment_transforms(demo, live_positions)
     stacked = np.stack(transforms)  # (S, 4, 4)
     per_seg = demo.ee_positions @ stacked[:, :3, :3].transpose(0, 2, 1) + stacked[:, None, :3, 3]
+    _apply_push_segments(demo, live_positions, per_seg)
     weights = _blend_weights(demo, int(blend_steps))  # (S, T)
     xyz = np.einsum("st,sti->ti", weights, per_seg)
     # Pin the unblended samples to their own transform exactly (no 0 * x round-off).

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -417,3 +418,56 @@ def test_resample_plan_rejects_bad_input():
     # very short demos fall back to lower-degree splines
     plan = resample_plan(wp[:2], times[:2], 4, end_wait_portion=0.0)
     np.testing.assert_allclose(plan[:, 0], np.linspace(0, 0.1, 4), atol=1e-12)
+
+
+# --------------------------------------------------------------------------- push segments
+def test_push_warp_keeps_contact_offset_and_heights():
+    """A push warped onto a shorter and a longer push: the hand still ends the recorded contact
+    offset behind the new goal, and its heights over the table keep their size (the paper's
+    uniform scale would shrink / grow both)."""
+    from oneact_gym.warp import push_reach, push_warp_points
+
+    rec_s, rec_g = np.array([0.0, 0.0, 0.4]), np.array([0.25, 0.0, 0.4])
+    contact = 0.055
+    hand = np.array(
+        [
+            [0.0, 0.0, 0.48],  # above the block
+            [-0.10, 0.0, 0.48],  # backed off, above
+            [-0.10, 0.0, 0.40],  # down behind the block
+            [0.25 - contact, 0.0, 0.40],  # the push's end
+        ]
+    )
+    assert push_reach(rec_s, rec_g, hand) == pytest.approx(0.25 - contact)
+    for new_len in (0.12, 0.35):
+        new_s = np.array([1.0, 0.5, 0.4])
+        d = np.array([np.cos(0.7), np.sin(0.7), 0.0])
+        new_g = new_s + new_len * d
+        out = push_warp_points(rec_s, rec_g, new_s, new_g, hand)
+        np.testing.assert_allclose(out[-1], new_g - contact * d, atol=1e-12)
+        np.testing.assert_allclose(out[0], new_s + [0, 0, 0.08], atol=1e-12)
+        np.testing.assert_allclose(out[1], new_s - 0.10 * d + [0, 0, 0.08], atol=1e-12)
+        np.testing.assert_allclose(out[:, 2], hand[:, 2], atol=1e-12)
+        # the uniform warp moves the end by (1 - s) * contact instead
+        uni = apply_transform(warp_matrix(rec_s, rec_g, new_s, new_g), hand[-1])
+        s = new_len / 0.25
+        assert np.linalg.norm(uni - (new_g - contact * d)) == pytest.approx(
+            abs(1 - s) * contact, rel=1e-9
+        )
+    # unchanged scene: the identity
+    np.testing.assert_allclose(push_warp_points(rec_s, rec_g, rec_s, rec_g, hand), hand, atol=1e-12)
+    # a push shorter than the contact offset never moves the hand forward of the start
+    short = push_warp_points(rec_s, rec_g, rec_s, rec_s + [0.03, 0, 0], hand)
+    assert (short[:, 0] <= 1e-12).all()
+
+
+def test_fetch_push_uses_the_push_warp_and_replays_itself():
+    from oneact_gym.demonstration import bundled_demo
+
+    assert tasks.get_task("fetch_push").push_segments == ("target",)
+    assert tasks.get_task("fetch_pick_and_place").push_segments == ()
+    demo = bundled_demo("fetch_push")
+    np.testing.assert_allclose(
+        warp_demo(demo, demo.recorded_positions())[:, :3], demo.ee_positions, atol=1e-12
+    )
+    with pytest.raises(ValueError, match="push_segments must name bodies"):
+        dataclasses.replace(tasks.get_task("push"), push_segments=("nope",))
