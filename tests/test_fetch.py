@@ -206,3 +206,32 @@ def test_camera_images_then_torch_optim_in_one_process_does_not_crash():
                        timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr[-1500:]
     assert r.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_cameras_leave_the_physics_and_look_at_the_table():
+    """Rendering must not change the simulation (gymnasium-robotics' own marker update runs
+    mj_forward between steps), and the cameras' free-camera target must really be set (mujoco
+    2.3.x under numpy 2 hands out MjvCamera.lookat with stride 0)."""
+    from oneact_gym.envs.mujoco_render import struct_vector
+
+    def roll(obs_mode):
+        env = gym.make("OneAct/FetchPush-v0", obs_mode=obs_mode, image_size=32)
+        obs, _ = env.reset(seed=3)
+        rng = np.random.default_rng(0)
+        states = []
+        for _ in range(12):
+            target = np.concatenate([obs["state"][:3] + rng.normal(0, 0.02, 3), [0.0]])
+            obs, *_ = env.step(target.astype(np.float32))
+            states.append(obs["state"].copy())
+        env.close()
+        return np.array(states), obs.get("pixels")
+
+    headless, _ = roll("state")
+    with_cameras, pixels = roll("both")
+    np.testing.assert_array_equal(headless, with_cameras)
+    assert all(img.std() > 10 for img in pixels.values())  # not a blank view
+    import mujoco
+
+    cam = mujoco.MjvCamera()
+    struct_vector(cam.lookat)[:] = (1.0, 2.0, 3.0)
+    np.testing.assert_array_equal(struct_vector(cam.lookat), [1.0, 2.0, 3.0])

@@ -30,7 +30,12 @@ __all__ = ["add_arguments", "run"]
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``oneact-gym record``."""
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--task", type=task_name, help="sim task to record in (a Panda task)")
+    where.add_argument(
+        "--task",
+        type=task_name,
+        help="sim task to record in (shown in PyBullet's window for the Panda tasks, MuJoCo's "
+        "viewer for the Fetch tasks)",
+    )
     where.add_argument(
         "--robot", metavar="CONFIG", help="hardware config (TOML) of the arm to guide by hand"
     )

@@ -138,7 +138,9 @@ class OneActFetchEnv(gym.Env, RecordConstructorArgs):
         k_grip: proportional gripper gain [1/m] (:data:`FETCH_K_GRIP`).
         terminate_on_success: end the episode at the first successful step.
         success_threshold: success distance [m] (``None``: the TaskSpec's 5 cm, Fetch's own).
-        render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the iso view).
+        render_mode: ``None``, ``"rgb_array"`` (``render()`` returns the iso view) or
+            ``"human"`` (MuJoCo's viewer window shows the scene live, a frame per ``reset`` and
+            ``step``; needs a display: :mod:`oneact_gym.envs.mujoco_viewer`).
         render_size: side of ``render()`` images [px].
         renderer: ``"mujoco"``; the Panda tasks' ``"tiny"`` / ``"egl"`` are accepted (so the
             CLI's ``--renderer`` works for every task) and also mean MuJoCo's offscreen
@@ -148,7 +150,7 @@ class OneActFetchEnv(gym.Env, RecordConstructorArgs):
     docstring; the units are metres and 0.04 s control steps.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 25}
     #: :class:`~oneact_gym.envs.protocol.TaskEnv`: each worker process builds its own simulator
     supports_worker_processes = True
     #: :class:`~oneact_gym.envs.protocol.TaskEnv`: augmentation measures success itself
@@ -198,8 +200,10 @@ class OneActFetchEnv(gym.Env, RecordConstructorArgs):
             known_cameras=FETCH_CAMERA_NAMES,
             success_threshold=success_threshold,
         )
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if render_mode not in (None, "rgb_array", "human"):
+            raise ValueError(
+                f"render_mode must be None, 'rgb_array' or 'human', got {render_mode!r}"
+            )
         for name, side in (("image_size", image_size), ("render_size", render_size)):
             if not isinstance(side, int | np.integer) or not 16 <= side <= 1024:
                 raise ValueError(f"{name} must be an int in [16, 1024] pixels, got {side!r}")
@@ -230,6 +234,12 @@ class OneActFetchEnv(gym.Env, RecordConstructorArgs):
             FETCH_WORKSPACE_LOW.copy(), FETCH_WORKSPACE_HIGH.copy(), dtype=np.float32
         )
         self._last_target = np.zeros(4)
+        #: MuJoCo's viewer window (``render_mode="human"``), else ``None``
+        self.human_viewer = None
+        if render_mode == "human":
+            from oneact_gym.envs.mujoco_viewer import HumanViewer
+
+            self.human_viewer = HumanViewer(self.fetch, title=f"oneact-gym {task} (MuJoCo)")
 
     # ------------------------------------------------------------------ scene
     @property
@@ -299,7 +309,10 @@ class OneActFetchEnv(gym.Env, RecordConstructorArgs):
                 break
         self._place(placement)
         self._last_target = np.concatenate([self._site("robot0:grip"), [self.finger_width()]])
-        return self._get_obs(), self._get_info()
+        obs, info = self._get_obs(), self._get_info()
+        if self.human_viewer is not None:
+            self.human_viewer.draw()
+        return obs, info
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         """Drive the gripper toward the absolute target ``action`` for one 0.04 s step."""
@@ -314,16 +327,25 @@ class OneActFetchEnv(gym.Env, RecordConstructorArgs):
         _, reward, _, _, fetch_info = self.fetch.step(u.astype(np.float32))
         success = bool(fetch_info["is_success"])
         terminated = bool(success and self.terminate_on_success)
-        return self._get_obs(), float(reward), terminated, False, self._get_info(success)
+        obs, info = self._get_obs(), self._get_info(success)
+        if self.human_viewer is not None:
+            self.human_viewer.draw()
+        return obs, float(reward), terminated, False, info
 
     def render(self) -> np.ndarray | None:
-        """The iso camera at ``render_size`` pixels when ``render_mode == "rgb_array"``."""
+        """The iso camera at ``render_size`` pixels when ``render_mode == "rgb_array"``; with
+        ``"human"`` one more frame in the window (``None``)."""
+        if self.human_viewer is not None:
+            self.human_viewer.draw()
         if self.render_mode != "rgb_array":
             return None
         return self._render("iso", self.render_size)
 
     def close(self) -> None:
-        """Free the renderers and the MuJoCo env (idempotent)."""
+        """Free the renderers, the window and the MuJoCo env (idempotent)."""
+        if getattr(self, "human_viewer", None) is not None:
+            self.human_viewer.close()
+            self.human_viewer = None
         for r in self._renderers.values():
             r.close()
         self._renderers = {}
@@ -335,7 +357,11 @@ class OneActFetchEnv(gym.Env, RecordConstructorArgs):
     def _render(self, name: str, size: int) -> np.ndarray:
         import mujoco
 
-        from oneact_gym.envs.mujoco_render import OffscreenRenderer
+        from oneact_gym.envs.mujoco_render import (
+            OffscreenRenderer,
+            place_goal_marker,
+            struct_vector,
+        )
 
         f = self.fetch
         renderer = self._renderers.get(size)
@@ -344,13 +370,15 @@ class OneActFetchEnv(gym.Env, RecordConstructorArgs):
         spec = _CAMERAS[name]
         cam = mujoco.MjvCamera()
         lookat = np.asarray(spec["lookat"], dtype=np.float64)
-        cam.lookat[:] = self._site("robot0:grip") + lookat if spec["follow"] else lookat
+        struct_vector(cam.lookat)[:] = (
+            self._site("robot0:grip") + lookat if spec["follow"] else lookat
+        )
         cam.distance, cam.azimuth, cam.elevation = (
             spec["distance"],
             spec["azimuth"],
             spec["elevation"],
         )
-        f._render_callback()  # gymnasium-robotics moves its goal marker onto the goal
+        place_goal_marker(f)  # as gymnasium-robotics' _render_callback, without mj_forward
         return renderer.render(f.data, cam)
 
     def render_cameras(self) -> dict[str, np.ndarray]:

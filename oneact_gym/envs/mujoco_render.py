@@ -16,9 +16,43 @@ import weakref
 
 import numpy as np
 
-__all__ = ["OffscreenRenderer", "gl_backend"]
+__all__ = ["OffscreenRenderer", "gl_backend", "place_goal_marker", "struct_vector"]
 
 _BACKENDS = ("egl", "osmesa", "glfw")
+
+
+def struct_vector(view: np.ndarray) -> np.ndarray:
+    """A writable view of a fixed-size array inside a MuJoCo struct (``MjvCamera.lookat``...).
+
+    mujoco 2.3.x's bindings under numpy 2 return these with stride 0 (all three entries read
+    the first and ``cam.lookat[:] = (1, 2, 3)`` writes ``3`` into it; measured with mujoco 2.3.7
+    and numpy 2.4), so such a view is rebuilt on the same memory; a good view is returned as is.
+    """
+    if view.ndim != 1 or view.size < 2 or view.strides[0] != 0:
+        return view
+    address = view.__array_interface__["data"][0]
+    ctype = np.ctypeslib.as_ctypes_type(view.dtype) * view.size
+    return np.ctypeslib.as_array(ctype.from_address(address))
+
+
+def place_goal_marker(robot_env: object) -> None:
+    """Put gymnasium-robotics' goal marker (site ``target0``) on the env's goal [m].
+
+    What gymnasium-robotics' ``_render_callback`` does, without its ``mj_forward``: a forward
+    call between steps changes the next steps (by up to 0.3 mm over 15 steps; measured), and
+    rendering must leave the physics as it is without cameras. The marker is a site: no
+    collision, so moving it changes nothing but the images.
+    """
+    import mujoco
+
+    goal = getattr(robot_env, "goal", None)
+    model, data = robot_env.model, robot_env.data
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "target0")
+    if goal is None or site < 0:
+        return
+    body = data.site_xpos[site] - model.site_pos[site]
+    model.site_pos[site] = np.asarray(goal, dtype=np.float64)[:3] - body
+    data.site_xpos[site] = np.asarray(goal, dtype=np.float64)[:3]
 
 
 def gl_backend() -> str:

@@ -48,7 +48,7 @@ _ROWS = (
     ("Enter", "finish: stop, replay once in the same scene; after the replay: keep and save"),
     ("Backspace / N", "discard the recording and start again in the same scene"),
     ("+ / -", "hand speed up / down (0.025, 0.05, 0.1, 0.2 m/s)"),
-    ("Q", "quit without saving (Esc closes PyBullet's window: the same)"),
+    ("Q", "quit without saving (Esc closes the simulator's window: the same)"),
 )
 
 
