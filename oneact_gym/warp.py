@@ -83,16 +83,21 @@ def _is_vertical(d: np.ndarray) -> bool:
 def _minimal_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Smallest-angle rotation taking unit vector ``a`` onto unit vector ``b`` (Rodrigues).
 
-    Only called when ``a`` or ``b`` is vertical, so an anti-parallel pair is (up, down): then
-    any half turn about a horizontal axis is minimal and we take the one about world x.
+    Only called when ``a`` or ``b`` is vertical, so an anti-parallel pair is (up, down), up to
+    the tolerance: then any half turn about an axis normal to ``a`` is minimal and we take the
+    one about (the part normal to ``a`` of) world x.
     """
     axis = np.cross(a, b)
     sin = float(np.linalg.norm(axis))
     cos = float(np.dot(a, b))
-    if sin <= VERTICAL_TOL:
+    if sin == 0.0:  # exactly (anti-)parallel; any sin > 0 gives a well-defined axis below
         if cos > 0:
             return np.eye(3)
-        return np.diag([1.0, -1.0, -1.0])  # half turn about world x
+        # a half turn about the part of world x normal to ``a``: about world x itself for
+        # (up, down), and still exact for a pair tilted off the vertical within the tolerance
+        k = np.array([1.0, 0.0, 0.0]) - a[0] * a
+        k /= np.linalg.norm(k)
+        return 2.0 * np.outer(k, k) - np.eye(3)
     k = axis / sin
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
     angle = math.atan2(sin, cos)

@@ -471,3 +471,13 @@ def test_fetch_push_uses_the_push_warp_and_replays_itself():
     )
     with pytest.raises(ValueError, match="push_segments must name bodies"):
         dataclasses.replace(tasks.get_task("push"), push_segments=("nope",))
+
+
+def test_rotation_onto_a_nearly_vertical_direction_is_exact():
+    """Found by hypothesis: up onto a direction 3e-10 off vertical used to give the identity."""
+    b = np.array([0.0, 2.89560045282583e-10, 1.0])
+    _check_warp(np.zeros(3), Z, np.zeros(3), b)
+    # and up (tilted within the tolerance) onto exactly the opposite direction
+    a = np.array([2.89560045282583e-10, 0.0, 1.0])
+    _check_warp(np.zeros(3), a, a, np.zeros(3))
+    np.testing.assert_allclose(rotation_keeping_up(Z, -Z), np.diag([1.0, -1.0, -1.0]), atol=0)
