@@ -1,14 +1,18 @@
 """ACT speed: training samples/s and ``predict_chunk`` latency (batch 1) per preset.
 
-    python benchmarks/act_speed.py                 # both cases, markdown table on stdout
+    python benchmarks/act_speed.py                 # every case, markdown table on stdout
     python benchmarks/act_speed.py --case state-cpu --device cuda
+    python benchmarks/act_speed.py --threads 1 --case cpu-pixels --set image_tokens='"keypoints"'
 
-Cases: ``state-cpu`` (state + scene input, ``cpu`` preset) and ``pixel-paper`` (2 cameras at
+Cases: ``state-cpu`` (state + scene input, ``cpu`` preset), ``pixel-paper`` (2 cameras at
 96 px + state, ``paper`` preset, randomly initialised ResNet18s: the speed does not depend on the
-weights). Data are synthetic episodes held in memory (:mod:`oneact_gym.policies.synthetic`), so
-the figures time the real training loop (:meth:`ActionChunkPolicy.learn`: batch gather, forward,
-backward, AdamW) without disk reads. Targets: pixel-paper inference under 40 ms (one 25 Hz
-control tick), state-cpu under 5 ms. The load average is printed because other processes on the
+weights), ``pixel-cpu-resnet18`` (the ``cpu`` transformer on two full ResNet18 trunks at 64 px)
+and ``cpu-pixels`` (the CPU camera preset at 64 px). ``--set KEY=JSON`` and ``--image-size``
+change the camera cases' config (the candidate sweep of docs/act.md). Data are synthetic
+episodes held in memory (:mod:`oneact_gym.policies.synthetic`), so the figures time the real
+training loop (:meth:`ActionChunkPolicy.learn`: batch gather, forward, backward, AdamW) without
+disk reads. Targets: pixel-paper inference under 40 ms (one 25 Hz control tick), state-cpu under
+5 ms, cpu-pixels under 10 ms. The load average is printed because other processes on the
 machine slow every figure down.
 """
 
@@ -21,13 +25,24 @@ import platform
 import tempfile
 import time
 
+_CAMS = ("wrist", "iso")
 CASES = {
     "state-cpu": dict(preset="cpu", cameras=(), n_episodes=100, train_steps=60, predict_calls=200),
     "pixel-paper": dict(
-        preset="paper", cameras=("wrist", "iso"), n_episodes=10, train_steps=8, predict_calls=30
+        preset="paper", cameras=_CAMS, image_size=96, n_episodes=10, train_steps=8,
+        predict_calls=30,
     ),
-}
-TARGET_MS = {"state-cpu": 5.0, "pixel-paper": 40.0}
+    # the issue's starting point: the cpu transformer on two full ResNet18 trunks at 64 px
+    "pixel-cpu-resnet18": dict(
+        preset="cpu", cameras=_CAMS, image_size=64, n_episodes=20, train_steps=4,
+        predict_calls=30,
+    ),
+    "cpu-pixels": dict(
+        preset="cpu-pixels", cameras=_CAMS, image_size=64, n_episodes=40, train_steps=20,
+        predict_calls=100,
+    ),
+}  # fmt: skip
+TARGET_MS = {"state-cpu": 5.0, "pixel-paper": 40.0, "pixel-cpu-resnet18": 40.0, "cpu-pixels": 10.0}
 
 
 def _cpu_name() -> str:
@@ -41,8 +56,17 @@ def _cpu_name() -> str:
     return platform.processor() or "unknown CPU"
 
 
-def bench_case(name: str, device: str, image_size: int = 96, threads: int | None = None) -> dict:
-    """Measure one case; returns a dict of figures."""
+def bench_case(
+    name: str,
+    device: str,
+    image_size: int | None = None,
+    threads: int | None = None,
+    overrides: dict | None = None,
+) -> dict:
+    """Measure one case; returns a dict of figures.
+
+    ``image_size`` (px) and ``overrides`` (ACTConfig fields) change the case's settings.
+    """
     import numpy as np
     import torch
 
@@ -50,6 +74,7 @@ def bench_case(name: str, device: str, image_size: int = 96, threads: int | None
     from oneact_gym.policies.synthetic import write_synthetic_dataset
 
     spec = CASES[name]
+    image_size = image_size or spec.get("image_size", 96)
     with tempfile.TemporaryDirectory() as tmp:
         d = write_synthetic_dataset(
             tmp,
@@ -59,7 +84,7 @@ def bench_case(name: str, device: str, image_size: int = 96, threads: int | None
             image_size=image_size,
         )
         ds = ChunkDataset.from_folder(d)
-    overrides = {"pretrained_backbone": False} if spec["cameras"] else {}
+    overrides = {"pretrained_backbone": False, **(overrides or {})} if spec["cameras"] else {}
     policy = ActionChunkPolicy.from_dataset(ds, preset=spec["preset"], device=device, **overrides)
     cfg = policy.config
     n_params = sum(p.numel() for p in policy.model.parameters())
@@ -75,9 +100,10 @@ def bench_case(name: str, device: str, image_size: int = 96, threads: int | None
 
     from oneact_gym.policies.action_chunk_policy import torch_threads
 
-    # the library's own thread choice ("auto": 1 for state-input models on CPU) unless --threads
+    # the library's own thread choice ("auto": 1 on CPU for state input and the conv camera
+    # net) unless --threads
     train_threads = threads if threads is not None else "auto"
-    small = not cfg.cameras and device == "cpu"
+    small = (not cfg.cameras or cfg.backbone == "conv") and device == "cpu"
     train_threads_used = threads or (1 if small else torch.get_num_threads())
     policy.learn(
         ds,
@@ -121,6 +147,7 @@ def bench_case(name: str, device: str, image_size: int = 96, threads: int | None
         "predict_ms_median": lat_ms,
         "predict_ms_p90": float(np.percentile(lat, 90)),
         "target_ms": TARGET_MS[name],
+        "overrides": {k: v for k, v in overrides.items() if k != "pretrained_backbone"},
         "meets_target": lat_ms < TARGET_MS[name],
     }
 
@@ -133,12 +160,22 @@ def main() -> None:
     parser.add_argument(
         "--threads", type=int, default=None, help="force torch threads (default: the library's)"
     )
+    parser.add_argument("--image-size", type=int, default=None, help="camera side [px]")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=JSON",
+        help="ACTConfig field changed in the camera cases (candidate sweeps), e.g. "
+        "--set backbone='\"resnet18-layer2\"'",
+    )  # fmt: skip
     args = parser.parse_args()
     import torch
 
+    overrides = {}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        overrides[key] = json.loads(value)
     cases = args.case or list(CASES)
     load0 = os.getloadavg()[0]
-    results = [bench_case(c, args.device, threads=args.threads) for c in cases]
+    results = [bench_case(c, args.device, args.image_size, args.threads, overrides) for c in cases]
     load1 = os.getloadavg()[0]
     machine = (
         f"{_cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__} "
@@ -153,8 +190,10 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         ok = "met" if r["meets_target"] else "MISSED"
+        changed = " ".join(f"{k}={v}" for k, v in r["overrides"].items())
         print(
-            f"| {r['case']} | {r['preset']} | {r['inputs']} | {r['params_M']:.2f} M | "
+            f"| {r['case']}{' ' + changed if changed else ''} | {r['preset']} | {r['inputs']} "
+            f"| {r['params_M']:.2f} M | "
             f"{r['batch']} | {r['threads']} | {r['train_ms_per_step']:.0f} | "
             f"{r['train_samples_per_s']:.0f} | "
             f"{r['predict_ms_median']:.1f} / {r['predict_ms_p90']:.1f} | "

@@ -19,6 +19,7 @@ from oneact_gym.wrappers import DemoAugmentationEnv
 
 import oneact_gym
 from oneact_gym.envs import ENV_IDS
+from oneact_gym.envs.panda import PANDA_TASKS
 
 
 def main() -> None:
@@ -30,6 +31,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--threshold", type=float, default=0.02)
     parser.add_argument("--blend-steps", type=int, default=0)
+    parser.add_argument(
+        "--robot-meshes", default="coarse", choices=("coarse", "detailed"),
+        help="how the arm is drawn in camera images (oneact_gym/envs/cameras.py)",
+    )  # fmt: skip
     args = parser.parse_args()
 
     rows = []
@@ -38,7 +43,10 @@ def main() -> None:
         for task in args.tasks:
             res = {}
             for workers in (1, args.workers):
-                env = gym.make(ENV_IDS[task], obs_mode=args.obs, image_size=args.image_size)
+                meshes = {"robot_meshes": args.robot_meshes} if task in PANDA_TASKS else {}
+                env = gym.make(
+                    ENV_IDS[task], obs_mode=args.obs, image_size=args.image_size, **meshes
+                )
                 aug = DemoAugmentationEnv(
                     env,
                     oneact_gym.bundled_demo(task),
@@ -64,7 +72,8 @@ def main() -> None:
         shutil.rmtree(root, ignore_errors=True)
     print()
     print(
-        f"obs={args.obs}, image_size={args.image_size}, threshold={args.threshold} m, "
+        f"obs={args.obs}, image_size={args.image_size}, robot_meshes={args.robot_meshes}, "
+        f"threshold={args.threshold} m, "
         f"blend_steps={args.blend_steps}, {args.demos} accepted demos per run"
     )
     print(

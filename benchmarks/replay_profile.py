@@ -1,6 +1,9 @@
 """Where the time goes in one replay step: physics + controller vs each camera render.
 
-python benchmarks/replay_profile.py --image-size 96 --steps 100
+python benchmarks/replay_profile.py --image-size 64 --steps 100
+
+One row per renderer (tiny, egl) and arm mesh (``robot_meshes``: coarse = the collision
+meshes, detailed = the visual meshes; see oneact_gym/envs/cameras.py).
 """
 
 from __future__ import annotations
@@ -15,8 +18,17 @@ import oneact_gym
 from oneact_gym.envs import ENV_IDS
 
 
-def profile(task: str, renderer: str, image_size: int, steps: int) -> dict[str, float]:
-    env = gym.make(ENV_IDS[task], obs_mode="state", image_size=image_size, renderer=renderer)
+def profile(
+    task: str, renderer: str, image_size: int, steps: int, robot_meshes: str = "coarse"
+) -> dict[str, float]:
+    """Milliseconds per replay step of physics + controller and of each camera's render."""
+    env = gym.make(
+        ENV_IDS[task],
+        obs_mode="state",
+        image_size=image_size,
+        renderer=renderer,
+        robot_meshes=robot_meshes,
+    )
     aug = DemoAugmentationEnv(env, oneact_gym.bundled_demo(task))
     base = env.unwrapped
     from oneact_gym.envs.cameras import Renderer
@@ -51,21 +63,24 @@ def main() -> None:
     parser.add_argument("--task", default="push", choices=list(ENV_IDS))
     parser.add_argument("--image-size", type=int, default=96)
     parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--renderers", nargs="+", default=["tiny", "egl"])
+    parser.add_argument("--robot-meshes", nargs="+", default=["detailed", "coarse"])
     args = parser.parse_args()
     print(f"task={args.task}, image_size={args.image_size}, {args.steps} replay steps each")
     print(
-        "| renderer | physics + controller [ms] | wrist render [ms] | iso render [ms] "
-        "| total [ms/step] |"
+        "| renderer | robot meshes | physics + controller [ms] | wrist render [ms] "
+        "| iso render [ms] | total [ms/step] |"
     )
-    print("|---|---|---|---|---|")
-    for renderer in ("tiny", "egl"):
-        r = profile(args.task, renderer, args.image_size, args.steps)
-        total = sum(r.values())
-        print(
-            f"| {renderer} | {r['physics']:.2f} | {r['wrist']:.2f} | {r['iso']:.2f} "
-            f"| {total:.2f} |",
-            flush=True,
-        )
+    print("|---|---|---|---|---|---|")
+    for renderer in args.renderers:
+        for meshes in args.robot_meshes:
+            r = profile(args.task, renderer, args.image_size, args.steps, meshes)
+            total = sum(r.values())
+            print(
+                f"| {renderer} | {meshes} | {r['physics']:.2f} | {r['wrist']:.2f} "
+                f"| {r['iso']:.2f} | {total:.2f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

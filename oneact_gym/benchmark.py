@@ -106,7 +106,8 @@ class BenchConfig:
         episodes: evaluation episodes per cell.
         steps: training steps per task (a task not listed: 3000).
         obs: ``"state"`` or ``"pixels"``.
-        preset: ACT preset.
+        preset: ACT preset (``None``: ``"cpu"`` for state; for pixels ``"paper"`` where CUDA
+            is available, else ``"cpu-pixels"``: :func:`oneact_gym.policies.config.default_preset`).
         variants: variant names (``None``: :func:`all_variants` with ``cutoffs``).
         cutoffs: reset+adaptive (beta 1) cutoffs swept.
         baselines: ``("bc",)`` adds imitation's BC (needs the ``[imitation]`` extra).
@@ -114,7 +115,8 @@ class BenchConfig:
         n_envs: evaluation envs in lockstep.
         eval_seed: first evaluation scene seed (:data:`oneact_gym.tasks.EVAL_SEED`).
         max_steps: cap on evaluation episode length (``None``: the env's time limit).
-        image_size: camera side [px] for pixels.
+        image_size: camera side [px] for pixels (``None``: the preset's, 64 for ``cpu-pixels``,
+            else 96).
         device: torch device (``"auto"``, ``"cpu"``, ``"cuda"``, ``"cuda:N"``).
         workers: augmentation processes.
     """
@@ -127,7 +129,7 @@ class BenchConfig:
         default_factory=lambda: {"push": 3000, "pick_and_place": 3000, "stack": 6000}
     )
     obs: str = "state"
-    preset: str = "cpu"
+    preset: str | None = None
     variants: tuple[str, ...] | None = None
     cutoffs: tuple[float, ...] = CUTOFF_SWEEP
     baselines: tuple[str, ...] = ()
@@ -135,13 +137,19 @@ class BenchConfig:
     n_envs: int = 5
     eval_seed: int = EVAL_SEED
     max_steps: int | None = None
-    image_size: int = 96
+    image_size: int | None = None
     device: str = "auto"
     workers: int = 1
 
     def __post_init__(self) -> None:
         if not self.tasks:
             raise ValueError(f"tasks must not be empty; use some of {list(task_names())}")
+        from oneact_gym.policies.config import PRESET_IMAGE_SIZE, default_preset
+
+        if self.preset is None and self.obs in ("state", "pixels"):
+            self.preset = default_preset(self.obs)[0]
+        if self.image_size is None:
+            self.image_size = PRESET_IMAGE_SIZE.get(str(self.preset), 96)
         try:
             self.tasks = tuple(canonical_task_name(t) for t in self.tasks)
         except ValueError:

@@ -72,15 +72,18 @@ class RunConfig:
         demo: demonstration file (``None``: the bundled demo of the task).
         obs: ``"state"`` (EE state + object/goal positions) or ``"pixels"`` (EE state + both
             cameras, the paper's configuration).
-        preset: ACT preset (``None``: ``"cpu"`` for state, ``"paper"`` for pixels).
-        steps: training steps (``None``: the preset's default).
+        preset: ACT preset (``None``: ``"cpu"`` for state; for pixels ``"paper"`` where CUDA is
+            available, else ``"cpu-pixels"``: :func:`oneact_gym.policies.config.default_preset`).
+        steps: training steps (``None``: the preset's default times the task's
+            ``train_steps_scale``, :meth:`~oneact_gym.tasks.TaskSpec.default_train_steps`).
         modes: ensembling modes to evaluate.
         episodes: evaluation episodes per mode.
         eval_seed: seed of the first evaluation scene (:data:`oneact_gym.tasks.EVAL_SEED`).
         n_envs: envs stepped together during evaluation.
         seed: augmentation and training seed.
         workers: augmentation processes.
-        image_size: camera image side [px] (pixels only).
+        image_size: camera image side [px] (pixels only; ``None``: the preset's, 64 for
+            ``cpu-pixels``, else 96).
         k_pos: controller gain at evaluation [1/m] (``None``: the published 20).
         videos: episodes filmed per mode.
         max_steps: cap on evaluation episode length [steps] (``None``: the env's time limit).
@@ -93,6 +96,7 @@ class RunConfig:
         extra_train_kwargs: keyword arguments passed on to ``ActionChunkPolicy.learn``.
         act_overrides: :class:`~oneact_gym.policies.ACTConfig` fields changed from the preset
             (``run --set KEY=VALUE``, e.g. ``pretrained_backbone=False`` offline).
+        preset_reason: why ``preset`` was picked (set at construction; shown in the report).
     """
 
     task: str = "push"
@@ -108,7 +112,7 @@ class RunConfig:
     n_envs: int = 4
     seed: int = 0
     workers: int = 1
-    image_size: int = 96
+    image_size: int | None = None
     k_pos: float | None = None
     videos: int = 1
     max_steps: int | None = None
@@ -117,10 +121,15 @@ class RunConfig:
     verbose: bool | None = None
     extra_train_kwargs: dict[str, Any] = field(default_factory=dict)
     act_overrides: dict[str, Any] = field(default_factory=dict)
+    preset_reason: str = ""
 
     def __post_init__(self) -> None:
         from oneact_gym.envs.controller import EVAL_K_POS
-        from oneact_gym.policies.config import PRESET_DEFAULT_STEPS
+        from oneact_gym.policies.config import (
+            PRESET_DEFAULT_STEPS,
+            PRESET_IMAGE_SIZE,
+            default_preset,
+        )
         from oneact_gym.wrappers.ensemble_modes import ENSEMBLE_MODES
 
         if self.verbose is None:
@@ -132,6 +141,12 @@ class RunConfig:
         unknown = [m for m in self.modes if m not in ENSEMBLE_MODES]
         if unknown or not self.modes:
             raise ValueError(f"modes must be among {list(ENSEMBLE_MODES)}, got {list(self.modes)}")
+        if self.preset is None:
+            self.preset, self.preset_reason = default_preset(self.obs)
+        elif not self.preset_reason:
+            self.preset_reason = "named"
+        if self.image_size is None:
+            self.image_size = PRESET_IMAGE_SIZE.get(str(self.preset), 96)
         _check_ints(
             self, minimum=1, names=("n_demos", "episodes", "n_envs", "workers", "image_size")
         )
@@ -140,14 +155,14 @@ class RunConfig:
             _check_ints(self, minimum=0, names=("steps",))
         if self.max_steps is not None:
             _check_ints(self, minimum=1, names=("max_steps",))
-        if self.preset is None:
-            self.preset = "cpu" if self.obs == "state" else "paper"
         if self.preset not in PRESET_DEFAULT_STEPS:
             raise ValueError(
                 f"preset must be one of {sorted(PRESET_DEFAULT_STEPS)}, got {self.preset!r}"
             )
         if self.steps is None:
-            self.steps = PRESET_DEFAULT_STEPS[self.preset]
+            from oneact_gym.tasks import get_task
+
+            self.steps = get_task(self.task).default_train_steps(PRESET_DEFAULT_STEPS[self.preset])
         if self.k_pos is None:
             self.k_pos = EVAL_K_POS
         if not (
@@ -303,7 +318,11 @@ def _train(cfg: RunConfig, out: Path, data_dir: Path, stages: dict[str, Any]) ->
     cameras = () if cfg.obs == "state" else None
     dataset = ChunkDataset.from_folder(data_dir, cameras=cameras, n_episodes=cfg.n_demos)
     model_dir = out / "model"
-    _log(f"[2/4] train: ACT preset {cfg.preset}, {cfg.steps} steps -> {model_dir}", cfg.verbose)
+    _log(
+        f"[2/4] train: ACT preset {cfg.preset} ({cfg.preset_reason}), {cfg.steps} steps "
+        f"-> {model_dir}",
+        cfg.verbose,
+    )
     policy, info = ensure_policy(
         dataset,
         model_dir,
@@ -394,7 +413,7 @@ def _report(
     atomic_write_text(out / "results.csv", csv_text)
     md = (
         f"# oneact-gym run: {cfg.task}, {plural(cfg.n_demos, 'demo')}, {cfg.obs} input\n\n"
-        f"ACT preset `{cfg.preset}`, {cfg.steps} training steps, "
+        f"ACT preset `{cfg.preset}` ({cfg.preset_reason}), {cfg.steps} training steps, "
         f"{plural(cfg.episodes, 'evaluation episode')} per mode "
         f"(scene seeds {cfg.eval_seed}..), K_pos {cfg.k_pos}.\n\n"
         f"{md_rows}\nWall time of this call: {wall:.0f} s.\n"

@@ -20,7 +20,7 @@ def test_presets_have_the_documented_values():
         1,
     )
     assert cpu.chunk_size == 25 and cpu.latent_dim == 32
-    assert set(PRESETS) == {"paper", "cpu"}
+    assert set(PRESETS) == {"paper", "cpu", "cpu-pixels"}
 
 
 def test_use_scene_defaults_follow_cameras():

@@ -136,7 +136,7 @@ def test_config_validation():
         RunConfig(task="fold_laundry")
     with pytest.raises(ValueError, match="obs"):
         RunConfig(obs="depth")
-    cfg = RunConfig(obs="pixels")
+    cfg = RunConfig(obs="pixels", preset="paper")  # the CPU default: tests/test_cpu_pixels.py
     assert cfg.preset == "paper" and cfg.env_kwargs()["obs_mode"] == "pixels"
     assert RunConfig().steps > 0 and RunConfig().k_pos == 20.0
     assert parse_modes("all") == ("none", "fixed", "adaptive", "reset", "adaptive+reset")
@@ -281,7 +281,7 @@ def test_camera_run_without_weights_fails_before_augmenting(tmp_path, monkeypatc
         torchvision.models.ResNet18_Weights.IMAGENET1K_V1, "get_state_dict", offline, raising=False
     )
     out = tmp_path / "pix"
-    cfg = RunConfig(out=str(out), **{**TINY, "obs": "pixels", "image_size": 32})
+    cfg = RunConfig(out=str(out), **{**TINY, "obs": "pixels", "preset": "paper", "image_size": 32})
     with pytest.raises(PretrainedWeightsError, match="pretrained_backbone=false"):
         run_pipeline(cfg)
     assert not out.exists()  # nothing augmented, no config.json describing it

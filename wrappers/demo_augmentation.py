@@ -299,6 +299,9 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
             "obs_mode": base.obs_mode,
             "cameras": list(base.cameras),
             "image_size": base.image_size,
+            # how the arm is drawn in the images (envs/cameras.py): an identity key, ``None``
+            # without cameras (state datasets made before the key existed still match)
+            "robot_meshes": getattr(base, "robot_meshes", None) if base.cameras else None,
             "control_period_s": float(base.control_period_s),
             "k_pos": base.controller.k_pos,
             "k_grip": base.controller.k_grip,

@@ -3,20 +3,44 @@
 Images come from PyBullet's ``getCameraImage`` in DIRECT mode, with either the CPU "tiny"
 renderer or the EGL plugin (``renderer="egl"``; on a machine without a GPU it runs through Mesa's
 llvmpipe). Both are headless. See ``docs/envs.md`` for the measured cost of each.
+
+The TinyRenderer's cost is per triangle, not per pixel: pybullet_data's Panda visual meshes
+(~100,000 triangles) took ~40-60 ms per image at 32, 64 and 96 px alike on the 2-core dev VM.
+``robot_meshes="coarse"`` (the default) draws the arm with its collision meshes (~3,500
+triangles) instead: ~7 ms per image, the same physics (visual shapes take no part in it), a
+blockier arm in the images. ``"detailed"`` keeps the visual meshes (docs/act.md).
 """
 
 from __future__ import annotations
 
 import importlib.util
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from oneact_gym.envs._quiet import pybullet as p
 
-__all__ = ["CAMERA_NAMES", "CameraSpec", "CAMERAS", "Renderer"]
+__all__ = [
+    "CAMERA_NAMES",
+    "CameraSpec",
+    "CAMERAS",
+    "ROBOT_MESHES",
+    "Renderer",
+    "coarse_panda_urdf_text",
+    "panda_meshes",
+]
 
 CAMERA_NAMES = ("wrist", "iso")
+
+#: how the Panda arm is drawn in camera images: its collision meshes or its visual meshes
+ROBOT_MESHES = ("coarse", "detailed")
+
+_PANDA_URDF = "franka_panda/panda.urdf"  # what panda-gym's Panda loads from pybullet_data
 
 
 @dataclass(frozen=True)
@@ -133,3 +157,47 @@ class Renderer:
             except Exception:  # noqa: BLE001 - the client may already be gone
                 pass
             self._plugin = None
+
+
+def coarse_panda_urdf_text() -> str:
+    """pybullet_data's ``franka_panda/panda.urdf`` with every visual mesh replaced by the
+    link's collision mesh (inertia, joints and collision shapes unchanged); mesh paths are
+    absolute, so the text loads from any folder."""
+    import pybullet_data
+
+    root = Path(pybullet_data.getDataPath()) / "franka_panda"
+    text = (root / "panda.urdf").read_text()
+    meshes = (root / "meshes" / "collision").as_posix() + "/"
+    return text.replace("package://meshes/visual/", meshes).replace(
+        "package://meshes/collision/", meshes
+    )
+
+
+@contextmanager
+def panda_meshes(sim: Any, robot_meshes: str) -> Iterator[None]:
+    """Within the block, panda-gym's ``Panda(sim, ...)`` loads the arm drawn with
+    ``robot_meshes`` (one of :data:`ROBOT_MESHES`); ``sim`` is a ``panda_gym.pybullet.PyBullet``.
+    """
+    if robot_meshes not in ROBOT_MESHES:
+        raise ValueError(f"robot_meshes must be one of {list(ROBOT_MESHES)}, got {robot_meshes!r}")
+    if robot_meshes == "detailed":
+        yield
+        return
+    # PyBullet parses the file inside loadURDF: a private temporary copy, removed after the
+    # block, so nothing is left behind (and parallel workers never share a half-written file)
+    tmp = tempfile.TemporaryDirectory(prefix="oneact-gym-panda-")
+    coarse = str(Path(tmp.name) / "panda_coarse.urdf")
+    Path(coarse).write_text(coarse_panda_urdf_text())
+    load = sim.loadURDF
+
+    def load_coarse(body_name: str, **kwargs: Any) -> Any:
+        if kwargs.get("fileName") == _PANDA_URDF:
+            kwargs["fileName"] = coarse
+        return load(body_name, **kwargs)
+
+    sim.loadURDF = load_coarse  # this simulator only, for the block
+    try:
+        yield
+    finally:
+        del sim.loadURDF
+        tmp.cleanup()

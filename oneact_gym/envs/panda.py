@@ -24,7 +24,7 @@ import numpy as np
 from gymnasium.utils import RecordConstructorArgs
 
 from oneact_gym.envs._quiet import quiet_c_output
-from oneact_gym.envs.cameras import CAMERA_NAMES, Renderer
+from oneact_gym.envs.cameras import CAMERA_NAMES, Renderer, panda_meshes
 from oneact_gym.envs.controller import DEFAULT_K_GRIP, DEFAULT_K_POS, ProportionalController
 from oneact_gym.envs.spaces import (
     OBS_MODES,
@@ -125,6 +125,9 @@ class OneActTaskEnv(gym.Env, RecordConstructorArgs):
             ``render_size``) or "human" (PyBullet's GUI window shows the scene live; one per
             process; it needs a display, e.g. Xvfb; the physics is the same as headless).
         render_size: side of ``render()`` images [px].
+        robot_meshes: how the arm is drawn in images: ``"coarse"`` (its collision meshes, ~8x
+            faster TinyRenderer images) or ``"detailed"`` (its visual meshes); physics is the
+            same (see :mod:`oneact_gym.envs.cameras`).
 
     Observation ``Dict``:
         ``state``: (4,) float32, EE x, y, z [m] and finger width [m].
@@ -157,6 +160,7 @@ class OneActTaskEnv(gym.Env, RecordConstructorArgs):
         renderer: str = "tiny",
         render_mode: str | None = None,
         render_size: int = 240,
+        robot_meshes: str = "coarse",
     ) -> None:
         RecordConstructorArgs.__init__(
             self,
@@ -171,6 +175,7 @@ class OneActTaskEnv(gym.Env, RecordConstructorArgs):
             renderer=renderer,
             render_mode=render_mode,
             render_size=render_size,
+            robot_meshes=robot_meshes,
         )
         if task not in PANDA_TASKS:
             raise ValueError(
@@ -214,12 +219,14 @@ class OneActTaskEnv(gym.Env, RecordConstructorArgs):
         # during module teardown it prints "TypeError: catching classes that do not inherit
         # from BaseException". The finalizer holds the simulator, not the env.
         self._finalizer = weakref.finalize(self, _disconnect, self.sim, os.getpid())
-        self.robot = Panda(
-            self.sim,
-            block_gripper=False,
-            base_position=np.array([-0.6, 0.0, 0.0]),
-            control_type="ee",
-        )
+        with panda_meshes(self.sim, robot_meshes):
+            self.robot = Panda(
+                self.sim,
+                block_gripper=False,
+                base_position=np.array([-0.6, 0.0, 0.0]),
+                control_type="ee",
+            )
+        self.robot_meshes = robot_meshes
         self.task = _make_task(task, self.sim)
         self._renderer = Renderer(self.sim.physics_client, self.image_size, renderer)
         self._render_renderer: Renderer | None = None

@@ -14,6 +14,12 @@ Inference (no ``actions``): ``z = 0``. Then::
                          queries and keys in every layer (DETR style)
     decoder              H learned queries cross-attend to the encoder memory --> (B, H, A)
 
+Camera features come from ``config.backbone`` (ACT's ResNet18 trunk by default, a truncated one
+or the shallow conv net of :mod:`oneact_gym.policies.vision`) and become tokens per
+``config.image_tokens``: feature-map cells with a 2D sine position (``grid``, ACT's), or
+spatial-softmax keypoints with learned positions (``keypoints``: one token each; ``camera``: one
+token per camera).
+
 Inputs are already normalised (state, scene, actions: dataset mean/std); images arrive as uint8
 ``(B, n_cams, h, w, 3)`` or float in [0, 1] and get the ImageNet normalisation here. Nothing in
 this module knows about physical units; :class:`oneact_gym.policies.ActionChunkPolicy` does.
@@ -27,7 +33,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from oneact_gym.policies.config import ACTConfig
+from oneact_gym.policies.config import BACKBONES, ACTConfig
+from oneact_gym.policies.vision import SpatialSoftmax, random_shift, shallow_conv
 
 __all__ = [
     "ACTModel",
@@ -192,8 +199,9 @@ def check_pretrained_weights() -> None:
         raise _weights_error(exc) from exc
 
 
-def _resnet18_trunk(pretrained: bool) -> nn.Module:
-    """ResNet18 without its pooling and classifier, batch norm frozen (output stride 32)."""
+def _resnet18_trunk(pretrained: bool, n_layers: int = 4) -> nn.Module:
+    """ResNet18 without its pooling and classifier, batch norm frozen, cut after residual stage
+    ``n_layers`` (1-4; 4: output stride 32, 512 channels)."""
     import torchvision
     from torchvision.ops.misc import FrozenBatchNorm2d
 
@@ -204,9 +212,16 @@ def _resnet18_trunk(pretrained: bool) -> nn.Module:
         net = torchvision.models.resnet18(weights=weights, norm_layer=FrozenBatchNorm2d)
     except Exception as exc:  # download failures come as URLError/OSError/RuntimeError
         raise _weights_error(exc) from exc
-    return nn.Sequential(
-        net.conv1, net.bn1, net.relu, net.maxpool, net.layer1, net.layer2, net.layer3, net.layer4
-    )
+    stages = (net.layer1, net.layer2, net.layer3, net.layer4)[:n_layers]
+    return nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool, *stages)
+
+
+def _backbone(config: ACTConfig) -> nn.Module:
+    """One camera backbone as ``config.backbone`` names it (see ``config.BACKBONES``)."""
+    if config.backbone == "conv":
+        return shallow_conv()
+    n_layers = 4 if config.backbone == "resnet18" else int(config.backbone[-1])
+    return _resnet18_trunk(config.pretrained_backbone, n_layers)
 
 
 class ACTModel(nn.Module):
@@ -252,17 +267,20 @@ class ACTModel(nn.Module):
         self.n_low_tokens = 2 + (1 if self.scene_dim else 0)  # latent, state, (scene)
         self.low_pos = nn.Parameter(torch.zeros(1, self.n_low_tokens, d))
         self.cameras = tuple(config.cameras)
+        self.keypoints: nn.ModuleList | None = None
         if self.cameras:
             n_backbones = 1 if config.shared_backbone else len(self.cameras)
-            self.backbones = nn.ModuleList(
-                _resnet18_trunk(config.pretrained_backbone) for _ in range(n_backbones)
-            )
+            self.backbones = nn.ModuleList(_backbone(config) for _ in range(n_backbones))
             self.backbones.to(memory_format=torch.channels_last)
-            self.input_proj = nn.Conv2d(512, d, kernel_size=1)
-            fh, fw = (math.ceil(s / 32) for s in config.image_size)
-            # every camera's feature map gets the same 2D sine embedding, as in ACT
-            pos = sine_embedding_2d(fh, fw, d).repeat(len(self.cameras), 1)
-            self.register_buffer("image_pos", pos[None], persistent=False)
+            channels, stride = BACKBONES[config.backbone]
+            if config.image_tokens in ("keypoints", "camera"):
+                self._build_keypoints(n_backbones, channels, d)
+            else:
+                self.input_proj = nn.Conv2d(channels, d, kernel_size=1)
+                fh, fw = (math.ceil(s / stride) for s in config.image_size)
+                # every camera's feature map gets the same 2D sine embedding, as in ACT
+                pos = sine_embedding_2d(fh, fw, d).repeat(len(self.cameras), 1)
+                self.register_buffer("image_pos", pos[None], persistent=False)
             self.register_buffer(
                 "img_mean", torch.tensor(_IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
             )
@@ -280,6 +298,18 @@ class ACTModel(nn.Module):
         self.action_head = nn.Linear(d, action_dim)
         self._reset_parameters()
 
+    def _build_keypoints(self, n_backbones: int, channels: int, d: int) -> None:
+        """Spatial-softmax heads (one per backbone), the keypoints -> token projection and one
+        learned position per token: per (camera, keypoint) with ``image_tokens="keypoints"``,
+        per camera with ``"camera"`` (the camera's K (x, y) pairs -> one token)."""
+        k = self.config.n_keypoints
+        self.keypoints = nn.ModuleList(SpatialSoftmax(channels, k) for _ in range(n_backbones))
+        per_camera = self.config.image_tokens == "camera"
+        self.input_proj = nn.Linear(2 * k if per_camera else 2, d)
+        n_tokens = len(self.cameras) * (1 if per_camera else k)
+        self.image_pos = nn.Parameter(torch.zeros(1, n_tokens, d))
+        nn.init.normal_(self.image_pos, std=0.02)
+
     def _reset_parameters(self) -> None:
         # xavier on the transformer's matrices (DETR's habit), small normal for embeddings
         for module in (self.vae_encoder, self.encoder, self.decoder):
@@ -291,7 +321,7 @@ class ACTModel(nn.Module):
 
     # ------------------------------------------------------------------ parts
     def backbone_parameters(self) -> list[nn.Parameter]:
-        """Parameters of the ResNet18 trunks (they get ``lr_backbone``)."""
+        """Parameters of the camera backbones (they get ``lr_backbone``)."""
         return [p for p in self.backbones.parameters()]
 
     def encode_style(
@@ -324,7 +354,19 @@ class ACTModel(nn.Module):
         else:
             x = img.float()
         x = (x - self.img_mean) / self.img_std
+        if self.training and self.config.random_shift:
+            x = random_shift(x, self.config.random_shift)
         return x.contiguous(memory_format=torch.channels_last)
+
+    def _features(self, index: int, x: Tensor) -> Tensor:
+        """Backbone ``index`` on prepared images (N, 3, h, w) -> tokens (N, n, d)."""
+        f = self.backbones[index](x)
+        if self.keypoints is not None:
+            points = self.keypoints[index](f)  # (N, K, 2)
+            if self.config.image_tokens == "camera":
+                return self.input_proj(points.flatten(1))[:, None]  # (N, 1, d)
+            return self.input_proj(points)  # (N, K, d)
+        return self.input_proj(f).flatten(2).transpose(1, 2)  # (N, fh * fw, d)
 
     def _image_tokens(self, images: Tensor) -> Tensor:
         """(B, n_cams, h, w, 3) uint8 or (B, n_cams, 3, h, w) float in [0, 1] -> (B, n, d)."""
@@ -334,14 +376,10 @@ class ACTModel(nn.Module):
         if len(self.backbones) == 1:
             # one trunk: all cameras in one batch, camera-major
             x = torch.cat([self._prep_image(images[:, i]) for i in range(n_cams)], dim=0)
-            f = self.input_proj(self.backbones[0](x))  # (n_cams * B, d, fh, fw)
-            f = f.flatten(2).transpose(1, 2)  # (n_cams * B, fh * fw, d)
+            f = self._features(0, x)  # (n_cams * B, n, d)
             f = f.reshape(n_cams, B, f.shape[1], f.shape[2]).transpose(0, 1)
             return f.reshape(B, n_cams * f.shape[2], f.shape[3])
-        feats = []
-        for i, backbone in enumerate(self.backbones):
-            f = self.input_proj(backbone(self._prep_image(images[:, i])))
-            feats.append(f.flatten(2).transpose(1, 2))
+        feats = [self._features(i, self._prep_image(images[:, i])) for i in range(n_cams)]
         return torch.cat(feats, dim=1)
 
     # ------------------------------------------------------------------ forward

@@ -11,6 +11,9 @@ Presets (see ``docs/act.md`` for the measurements behind ``"cpu"``):
   layers, batch 8, lr 1e-5, chunk 25, kl_weight 10, ImageNet ResNet18).
 * ``"cpu"``: small enough that state-input training on 100 push demos reaches its goal in a few
   minutes on a 2-core CPU.
+* ``"cpu-pixels"``: camera input on a CPU: the ``cpu`` transformer over one token per camera
+  (spatial-softmax keypoints of a 3-layer conv net), 64 px images, random-shift augmentation.
+  ``run`` and ``bench`` pick it for camera input without CUDA (:func:`default_preset`).
 """
 
 from __future__ import annotations
@@ -21,9 +24,37 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ACTConfig", "PRESETS", "PRESET_DEFAULT_STEPS", "make_config"]
+__all__ = [
+    "ACTConfig",
+    "BACKBONES",
+    "IMAGE_TOKENS",
+    "PRESETS",
+    "PRESET_DEFAULT_STEPS",
+    "PRESET_IMAGE_SIZE",
+    "default_preset",
+    "make_config",
+]
 
 _SCHEDULES = ("constant", "cosine")
+
+#: camera backbones: name -> (output channels, output stride [px]). ``resnet18``: torchvision's
+#: trunk up to layer4 (ACT's); ``resnet18-layerN``: the same trunk cut after layer N (the first
+#: layers of the ImageNet weights when pretrained); ``conv``: a shallow 4-layer conv net
+#: (:func:`oneact_gym.policies.vision.shallow_conv`), always randomly initialised.
+BACKBONES: dict[str, tuple[int, int]] = {
+    "resnet18": (512, 32),
+    "resnet18-layer1": (64, 4),
+    "resnet18-layer2": (128, 8),
+    "resnet18-layer3": (256, 16),
+    "conv": (32, 4),
+}
+
+#: how a camera's feature map becomes transformer tokens: ``grid``: one token per feature-map
+#: cell with a 2D sine position (ACT's); ``keypoints``: ``n_keypoints`` spatial-softmax
+#: keypoints per camera, one token each with a learned position; ``camera``: the same keypoints
+#: as one token per camera (a linear map of its K (x, y) pairs, robomimic's low-data pooling).
+#: The transformer's cost grows with the token count: on a CPU ``camera`` is the cheap one.
+IMAGE_TOKENS = ("grid", "keypoints", "camera")
 
 
 def _check_real(name: str, value: Any) -> None:
@@ -59,8 +90,14 @@ class ACTConfig:
         use_scene: add the ``scene`` vector (object/goal positions [m]) as a token. ``None``
             means "yes without cameras, no with cameras" (the paper's pixel policy sees no
             privileged state).
-        shared_backbone: one ResNet18 for all cameras instead of one per camera.
-        pretrained_backbone: start the backbones from torchvision's ImageNet weights.
+        shared_backbone: one backbone for all cameras instead of one per camera.
+        pretrained_backbone: start the backbones from torchvision's ImageNet weights (ResNet18
+            backbones only).
+        backbone: camera backbone, a key of :data:`BACKBONES` (default: ACT's ResNet18 trunk).
+        image_tokens: ``"grid"``, ``"keypoints"`` or ``"camera"`` (see :data:`IMAGE_TOKENS`).
+        n_keypoints: spatial-softmax keypoints per camera (``"keypoints"``, ``"camera"``).
+        random_shift: training-only augmentation: shift each training image by up to this many
+            pixels (edge-padded random crop, DrQ); 0 = off. Never applied at inference.
     """
 
     chunk_size: int = 25
@@ -85,6 +122,10 @@ class ACTConfig:
     use_scene: bool | None = None
     shared_backbone: bool = False
     pretrained_backbone: bool = True
+    backbone: str = "resnet18"
+    image_tokens: str = "grid"
+    n_keypoints: int = 32
+    random_shift: int = 0
 
     def __post_init__(self) -> None:
         # normalise container types first so JSON round trips compare equal
@@ -130,6 +171,7 @@ class ACTConfig:
             "n_vae_encoder_layers",
             "latent_dim",
             "batch_size",
+            "n_keypoints",
         ):
             positive_int(name)
         if self.hidden_dim % self.n_heads:
@@ -167,12 +209,35 @@ class ACTConfig:
             )
         if len(set(self.cameras)) != len(self.cameras):
             raise ValueError(f"cameras has duplicates: {self.cameras}")
+        self._validate_vision()
+
+    def _validate_vision(self) -> None:
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone must be one of {sorted(BACKBONES)}, got {self.backbone!r}")
+        if self.image_tokens not in IMAGE_TOKENS:
+            raise ValueError(
+                f"image_tokens must be one of {list(IMAGE_TOKENS)}, got {self.image_tokens!r}"
+            )
+        shift = self.random_shift
+        if not isinstance(shift, int) or isinstance(shift, bool) or shift < 0:
+            raise ValueError(f"random_shift must be an integer >= 0 [px], got {shift!r}")
+        if self.backbone == "conv" and self.pretrained_backbone:
+            raise ValueError(
+                "backbone='conv' has no pretrained weights: set pretrained_backbone=false, or "
+                "pick a resnet18 backbone"
+            )
         if self.cameras:
             h, w = self.image_size
-            if h < 32 or w < 32:
+            stride = BACKBONES[self.backbone][1]
+            if h < 32 or w < 32 or h < stride or w < stride:
                 raise ValueError(
-                    f"image_size={self.image_size} is too small for ResNet18 (stride 32): "
-                    f"use at least 32 x 32 pixels"
+                    f"image_size={self.image_size} is too small for backbone {self.backbone!r} "
+                    f"(stride {stride}): use at least {max(32, stride)} x {max(32, stride)} pixels"
+                )
+            if 4 * shift > min(h, w):
+                raise ValueError(
+                    f"random_shift={shift} px is more than a quarter of the {h} x {w} image: "
+                    f"use at most {min(h, w) // 4}"
                 )
 
     # ------------------------------------------------------------------ (de)serialisation
@@ -249,31 +314,67 @@ PRESETS: dict[str, dict[str, Any]] = {
         pretrained_backbone=False,
     ),
 }
+# camera input on a CPU: the "cpu" transformer over one token per camera, made of 32
+# spatial-softmax keypoints of a 3-layer conv net at 64 px, random shifts in training.
+# docs/act.md has the measurements that chose it (a ResNet18 trunk, even cut after its first
+# stage, or one token per keypoint cost 2-10x the step time)
+PRESETS["cpu-pixels"] = dict(
+    PRESETS["cpu"],
+    lr_backbone=1e-4,
+    backbone="conv",
+    image_tokens="camera",
+    n_keypoints=32,
+    random_shift=4,
+)
 
 #: Training steps ``oneact-gym train`` uses when ``--steps`` is not given. ``paper``: the
 #: published 2000 epochs of 100 episodes at batch 8 (one ACT epoch samples each episode once);
 #: ``cpu``: where 100 augmented push demos reach 100 % plain-chunking success (docs/act.md).
-PRESET_DEFAULT_STEPS: dict[str, int] = {"paper": 25000, "cpu": 2000}
+PRESET_DEFAULT_STEPS: dict[str, int] = {"paper": 25000, "cpu": 2000, "cpu-pixels": 3000}
+
+#: camera image side [px] ``run`` and ``bench`` use with a preset when none is given (others: 96)
+PRESET_IMAGE_SIZE: dict[str, int] = {"cpu-pixels": 64}
+
+
+def default_preset(obs: str, cuda: bool | None = None) -> tuple[str, str]:
+    """``(preset, why)``: the preset ``run`` and ``bench`` train when none is named.
+
+    ``obs="state"``: ``"cpu"``. Camera input: ``"paper"`` where CUDA is available, else
+    ``"cpu-pixels"`` (the paper's ResNet18 ACT trains at ~1 sample/s on a 2-core CPU).
+    ``cuda=None`` asks ``torch.cuda.is_available()``.
+    """
+    if obs == "state":
+        return "cpu", "state input"
+    if cuda is None:
+        import torch
+
+        cuda = bool(torch.cuda.is_available())
+    if cuda:
+        return "paper", "camera input, CUDA is available"
+    return "cpu-pixels", "camera input, no CUDA device: the paper preset needs a GPU"
 
 
 def make_config(
     preset: str = "cpu",
     cameras: Sequence[str] = (),
-    image_size: int | tuple[int, int] = (96, 96),
+    image_size: int | tuple[int, int] | None = None,
     **overrides: Any,
 ) -> ACTConfig:
     """An :class:`ACTConfig` from a named preset plus overrides.
 
     Args:
-        preset: ``"paper"`` or ``"cpu"``.
+        preset: a key of :data:`PRESETS` (``"paper"``, ``"cpu"``, ``"cpu-pixels"``).
         cameras: camera names (empty: the state-input variant).
-        image_size: image (height, width) in pixels, or one int for square images.
+        image_size: image (height, width) in pixels, or one int for square images (``None``:
+            the preset's :data:`PRESET_IMAGE_SIZE`, else 96).
         **overrides: any other :class:`ACTConfig` field.
     """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}: choose one of {sorted(PRESETS)}")
     kwargs: dict[str, Any] = dict(PRESETS[preset])
     kwargs.update(cameras=cameras if isinstance(cameras, str) else tuple(cameras))
+    if image_size is None:
+        image_size = PRESET_IMAGE_SIZE.get(preset, 96)
     kwargs.update(image_size=image_size)
     kwargs.update(overrides)
     names = {f.name for f in dataclasses.fields(ACTConfig)}
