@@ -444,6 +444,8 @@ def evaluate_variants(
 
     if videos > 0 and video_dir is None:
         raise ValueError("videos > 0 needs a video_dir to write them to")
+    remote = _evaluate_on_ray(policy, variants, envs, cache_dir, weights, episodes, eval_seed,
+                              max_steps, videos)  # fmt: skip
     results: dict[str, Any] = {}
     for name, (mode, params) in variants.items():
         stem = name.replace("+", "_")
@@ -459,6 +461,8 @@ def evaluate_variants(
         )
 
         def evaluate(name: str = name, mode: str = mode, params: Mapping = params) -> Any:
+            if name in remote:
+                return remote[name]
             return evaluate_success(
                 TemporalEnsembleWrapper(policy, mode=mode, **params),
                 envs.get(),
@@ -479,3 +483,38 @@ def evaluate_variants(
         if on_result is not None:
             on_result(name, result, cached)
     return results
+
+
+def _evaluate_on_ray(
+    policy: Any,
+    variants: Mapping[str, tuple[str, Mapping[str, Any]]],
+    envs: EvalEnvs,
+    cache_dir: str | os.PathLike,
+    weights: str,
+    episodes: int,
+    eval_seed: int,
+    max_steps: int | None,
+    videos: int,
+) -> dict[str, Any]:
+    """Inside ``use_backend("ray")`` (:mod:`oneact_gym.parallel`): the variants not cached yet,
+    evaluated one Ray task each, name -> EvalResult; ``{}`` on the local backend, with videos
+    (they are written where the driver runs), or with fewer than two variants to evaluate."""
+    from oneact_gym.parallel.backend import active
+
+    if active() is None or videos > 0:
+        return {}
+    todo = {}
+    for name, (mode, params) in variants.items():
+        settings = eval_cache_key(weights=weights, mode=mode, params=params, episodes=episodes,
+                                  eval_seed=eval_seed, env_kwargs=envs.env_kwargs,
+                                  max_steps=max_steps)  # fmt: skip
+        cached = read_json(Path(cache_dir) / f"{name.replace('+', '_')}.json")
+        if not (isinstance(cached, dict) and cached.get("key") == settings_hash(settings)):
+            todo[name] = (mode, params)
+    if len(todo) < 2:
+        return {}
+    from oneact_gym.parallel.ray_eval import evaluate_remote
+
+    return evaluate_remote(policy, todo, task=envs.task, n_envs=envs.n_envs,
+                           env_kwargs=envs.env_kwargs, episodes=episodes, eval_seed=eval_seed,
+                           max_steps=max_steps)  # fmt: skip

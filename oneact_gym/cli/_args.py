@@ -19,8 +19,12 @@ from oneact_gym.tasks import TASKS, canonical_task_name
 
 __all__ = [
     "HelpFormatter",
+    "steps_scale_note",
     "UserError",
     "act_overrides",
+    "add_backend_arguments",
+    "add_workers_argument",
+    "backend_session",
     "check_input_dir",
     "check_input_file",
     "check_output_dir",
@@ -321,3 +325,55 @@ def check_input_dir(path: str | os.PathLike, flag: str, what: str = "folder") ->
         problem = "is a file" if p.exists() else "does not exist"
         raise UserError(f"{flag} {p}: {problem}; give a {what}")
     return p
+
+
+def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--backend {local,ray}`` and ``--ray-address`` (augment, run, bench)."""
+    parser.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="where replays, evaluations and bench models run: this machine's processes, or "
+        'Ray (needs pip install "oneact-gym[ray]"; see docs/scale.md)',
+    )
+    parser.add_argument(
+        "--ray-address",
+        default=None,
+        help="--backend ray: 'auto' joins the cluster of this node, host:port or "
+        "ray://host:10001 a given one (default: start a local Ray instance)",
+    )
+
+
+def add_workers_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--workers`` (default ``None``: 1 locally, the cluster's CPUs under ``--backend ray``)."""
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help=f"{what} (default 1), or Ray replay actors with --backend ray (default: the "
+        "cluster's CPUs); the dataset is the same for any number",
+    )
+
+
+def backend_session(args: argparse.Namespace) -> Any:
+    """The context manager that runs a command on ``args.backend`` (yields ``None`` or the
+    :class:`~oneact_gym.parallel.backend.RayBackend`).
+
+    Raises:
+        UserError: ``--ray-address`` without ``--backend ray``.
+    """
+    from oneact_gym.parallel.backend import use_backend
+
+    if args.ray_address is not None and args.backend != "ray":
+        raise UserError(f"--ray-address {args.ray_address}: needs --backend ray")
+    return use_backend(args.backend, args.ray_address)
+
+
+def steps_scale_note() -> str:
+    """``"; x2 for fetch_push"``: the tasks whose default training steps are scaled (help text)."""
+    from oneact_gym.tasks import TASKS
+
+    scaled = [
+        f"x{t.train_steps_scale:g} for {t.name}" for t in TASKS.values() if t.train_steps_scale != 1
+    ]
+    return "; " + ", ".join(scaled) if scaled else ""

@@ -7,6 +7,9 @@ import argparse
 from oneact_gym._text import plural
 from oneact_gym.cli._args import (
     UserError,
+    add_backend_arguments,
+    add_workers_argument,
+    backend_session,
     check_input_file,
     check_output_dir,
     nonnegative_int,
@@ -42,7 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--image-size", type=positive_int, default=96, help="camera image side [px]"
     )
-    parser.add_argument("--workers", type=positive_int, default=1, help="replay processes")
+    add_workers_argument(parser, "replay processes")
+    add_backend_arguments(parser)
     parser.add_argument(
         "--seed", type=nonnegative_int, default=0, help="seed of the scenes and warps (>= 0)"
     )
@@ -98,14 +102,16 @@ def run(args: argparse.Namespace) -> int:
         env, demo, record_threshold=args.threshold, blend_steps=args.blend_steps
     )
     try:
-        report = aug.generate(
-            args.demos,
-            args.out,
-            seed=args.seed,
-            workers=args.workers,
-            max_attempts=args.max_attempts,
-            progress_bar=not args.no_progress,
-        )
+        with backend_session(args) as ray_backend:
+            workers = args.workers or (ray_backend.cpus() if ray_backend else 1)
+            report = aug.generate(
+                args.demos,
+                args.out,
+                seed=args.seed,
+                workers=workers,
+                max_attempts=args.max_attempts,
+                progress_bar=not args.no_progress,
+            )
     finally:
         aug.close()
     print(report.summary())

@@ -7,11 +7,15 @@ import argparse
 from oneact_gym.cli._args import (
     UserError,
     act_overrides,
+    add_backend_arguments,
+    add_workers_argument,
+    backend_session,
     check_input_file,
     check_output_dir,
     device_name,
     nonnegative_int,
     positive_int,
+    steps_scale_note,
     task_name,
 )
 from oneact_gym.policies.config import PRESET_DEFAULT_STEPS, PRESETS
@@ -22,7 +26,7 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``oneact-gym run``."""
-    steps = ", ".join(f"{k} {v}" for k, v in PRESET_DEFAULT_STEPS.items())
+    steps = ", ".join(f"{k} {v}" for k, v in PRESET_DEFAULT_STEPS.items()) + steps_scale_note()
     parser.add_argument(
         "--task", default="push", type=task_name, choices=task_names(), help="task to learn"
     )
@@ -40,14 +44,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("state", "pixels"),
         default="state",
         help="state: EE + object/goal positions (CPU-sized); pixels: the paper's two cameras "
-        "(sized for a GPU)",
+        "(the paper preset on a GPU, cpu-pixels without one)",
     )
     parser.add_argument("--out", default=None, help="report folder (default: oneact_run_<task>)")
     parser.add_argument(
         "--preset",
         choices=sorted(PRESETS),
         default=None,
-        help="ACT size preset (default: cpu for --obs state, paper for --obs pixels)",
+        help="ACT size preset (default: cpu for --obs state; for --obs pixels paper with CUDA, "
+        "cpu-pixels without)",
     )
     parser.add_argument(
         "--steps",
@@ -84,9 +89,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seed", type=nonnegative_int, default=0, help="augmentation and training seed"
     )
-    parser.add_argument("--workers", type=positive_int, default=1, help="augmentation processes")
+    add_workers_argument(parser, "augmentation processes")
+    add_backend_arguments(parser)
     parser.add_argument(
-        "--image-size", type=positive_int, default=96, help="camera side [px] (--obs pixels)"
+        "--image-size",
+        type=positive_int,
+        default=None,
+        help="camera side [px] (--obs pixels; default: the preset's, 64 for cpu-pixels, else 96)",
     )
     parser.add_argument(
         "--videos", type=nonnegative_int, default=1, help="episodes filmed per mode"
@@ -154,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
         eval_seed=args.eval_seed,
         n_envs=args.envs,
         seed=args.seed,
-        workers=args.workers,
+        workers=args.workers or 1,
         image_size=args.image_size,
         videos=args.videos,
         max_steps=args.max_steps,
@@ -165,6 +174,11 @@ def run(args: argparse.Namespace) -> int:
         **({"act_overrides": overrides} if overrides else {}),
     )
     set_torch_threads(args.threads, args.device)
-    payload = run_pipeline(cfg)
+    with backend_session(args) as ray_backend:
+        if ray_backend is not None and args.workers is None:
+            from dataclasses import replace
+
+            cfg = replace(cfg, workers=ray_backend.cpus())
+        payload = run_pipeline(cfg)
     print(summary_line(payload))
     return 0

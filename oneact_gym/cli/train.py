@@ -28,6 +28,7 @@ from oneact_gym.cli._args import (
     nonnegative_int,
     positive_float,
     positive_int,
+    steps_scale_note,
 )
 from oneact_gym.policies.config import PRESET_DEFAULT_STEPS, PRESETS
 
@@ -40,7 +41,7 @@ _DEFAULT_VAL_FRACTION = 0.1
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``oneact-gym train``."""
-    steps = ", ".join(f"{k} {v}" for k, v in PRESET_DEFAULT_STEPS.items())
+    steps = ", ".join(f"{k} {v}" for k, v in PRESET_DEFAULT_STEPS.items()) + steps_scale_note()
     parser.add_argument("--data", required=True, help="dataset folder (episode_<i>.hdf5 files)")
     parser.add_argument("--out", required=True, help="output folder (checkpoints, best policy)")
     parser.add_argument(
@@ -189,7 +190,13 @@ def _build_policy(args: argparse.Namespace, out: Path, data: Path) -> tuple[Any,
         seed=_DEFAULT_SEED if args.seed is None else args.seed,
         **overrides,
     )
-    return policy, args.steps if args.steps is not None else PRESET_DEFAULT_STEPS[preset]
+    if args.steps is not None:
+        return policy, args.steps
+    from oneact_gym.data.episodes import read_meta
+    from oneact_gym.tasks import get_task
+
+    task = get_task(read_meta(data)["task"])
+    return policy, task.default_train_steps(PRESET_DEFAULT_STEPS[preset])
 
 
 def run(args: argparse.Namespace) -> int:
@@ -217,6 +224,10 @@ def run(args: argparse.Namespace) -> int:
         checkpoint_every=args.checkpoint_every,
         torch_threads=args.threads if args.threads is not None else "auto",
     )
+    from oneact_gym.policies.distributed import is_main_process
+
+    if not is_main_process():
+        return 0  # a torchrun rank other than 0: rank 0 writes the policy and reports
     policy.save(out / "final")
     r = policy.train_result
     best = (

@@ -58,6 +58,7 @@ IDENTITY_KEYS = (
     "obs_mode",
     "cameras",
     "image_size",
+    "robot_meshes",
     "replay_steps",
     "record_threshold_m",
     "blend_steps",
@@ -224,7 +225,8 @@ def generate_dataset(
             and :data:`IDENTITY_KEYS` decide whether an existing folder can be resumed.
         n_success: episodes the folder must hold at the end.
         out_dir: dataset folder (created if missing).
-        workers: replay processes; more than one needs ``worker_env_spec``.
+        workers: replay processes (Ray actors inside ``use_backend("ray")``); more than
+            one needs ``worker_env_spec``.
         worker_env_spec: spec each worker rebuilds its env from (``gym.make(spec)``), whose env
             has the ``replay`` method.
         max_attempts: stop after this many replays in this call (default ``20 * needed``).
@@ -251,7 +253,7 @@ def generate_dataset(
     budget = int(max_attempts) if max_attempts is not None else max(20 * need, 20)
     # Workers start before any file changes: a worker that re-imports an unguarded script runs
     # this function too, and must exit before it touches the folder.
-    pool = ReplayPool(worker_env_spec, workers) if need and workers > 1 else None
+    pool = _replay_workers(worker_env_spec, workers) if need and workers > 1 else None
     bar = None
     try:
         point.remove_stale()
@@ -276,6 +278,18 @@ def generate_dataset(
         if bar is not None:
             bar.close()
     return _report(out, have + accepted, accepted, tried, t0, workers)
+
+
+def _replay_workers(env_spec: EnvSpec, workers: int) -> Any:
+    """The local :class:`ReplayPool`, or Ray replay actors inside ``use_backend("ray")``
+    (:mod:`oneact_gym.parallel`): both yield results in attempt order."""
+    from oneact_gym.parallel.backend import active
+
+    if active() is None:
+        return ReplayPool(env_spec, workers)
+    from oneact_gym.parallel.ray_replays import RayReplays
+
+    return RayReplays(env_spec, workers)
 
 
 def _accept(

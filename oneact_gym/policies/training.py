@@ -54,6 +54,7 @@ from oneact_gym.policies.checkpoint import (
 )
 from oneact_gym.policies.dataset import ChunkDataset
 from oneact_gym.policies.devices import torch_threads
+from oneact_gym.policies.distributed import DistributedTraining, from_env
 from oneact_gym.policies.train_state import TrainablePolicy, TrainResult, TrainState
 
 if TYPE_CHECKING:
@@ -155,8 +156,11 @@ class TrainSettings:
     def threads_for(self, policy: TrainablePolicy) -> int | None:
         """The thread count ``torch_threads`` means for ``policy`` (``None``: unchanged)."""
         if self.torch_threads == "auto":
-            small = not policy.config.cameras and policy.device.type == "cpu"
-            return 1 if small else None
+            # the shallow camera net (cpu-pixels) is as small: 236 vs 719 ms/step on 1 vs 2
+            # threads with other jobs running (docs/act.md)
+            cfg = policy.config
+            small = not cfg.cameras or getattr(cfg, "backbone", None) == "conv"
+            return 1 if small and policy.device.type == "cpu" else None
         return None if self.torch_threads is None else int(self.torch_threads)
 
 
@@ -354,13 +358,25 @@ def _raise_nonfinite(step: int, values: dict[str, float], ckpt: Path | None, lr:
     )
 
 
-def _update(state: TrainState, params: list[torch.nn.Parameter], max_norm: float) -> None:
-    """One gradient step; sets ``state.step``, ``losses``, ``grad_norm`` and ``batch``."""
+def _update(
+    state: TrainState,
+    params: list[torch.nn.Parameter],
+    max_norm: float,
+    ddp: DistributedTraining | None = None,
+) -> None:
+    """One gradient step; sets ``state.step``, ``losses``, ``grad_norm`` and ``batch``.
+
+    Under ``torchrun`` (``ddp``) this rank trains on its shard of the same global batch, the
+    gradients are averaged over ranks and the losses too (:mod:`.distributed`)."""
     policy, cfg = state.policy, state.policy.config
     batch = state.dataset.sample(cfg.batch_size, cfg.chunk_size, state.generator, state.train_ids)
+    if ddp is not None:
+        batch = ddp.shard(batch)
     batch = batch.select_cameras(state.camera_index).to(policy.device)
-    losses = policy.compute_loss(batch)
+    losses = policy.compute_loss(batch) if ddp is None else ddp.compute_loss(policy, batch)
     values = {k: float(v.detach()) for k, v in losses.items()}
+    if ddp is not None:
+        values = ddp.mean_values(values)
     if not all(math.isfinite(v) for v in values.values()):
         _raise_nonfinite(state.step + 1, values, state.checkpoint_file, cfg.lr)
     state.optimizer.zero_grad(set_to_none=True)
@@ -421,6 +437,7 @@ def _run(
     callbacks: CallbackList,
     validation: ValidationCallback,
     settings: TrainSettings,
+    ddp: DistributedTraining | None = None,
 ) -> TrainResult:
     """The loop: steps and callbacks until ``total_steps``, a ``False``, or a signal."""
     policy = state.policy
@@ -436,7 +453,7 @@ def _run(
             policy.model.train()
             interval = _Interval()
             while state.step < state.total_steps and stop.signum is None:
-                _update(state, params, max_norm)
+                _update(state, params, max_norm, ddp)
                 interval.add(state.losses, state.grad_norm)
                 state.logged = None
                 if state.at(settings.log_every):
@@ -502,6 +519,10 @@ def train(
         SystemExit: SIGTERM arrived (code 143; a checkpoint is saved likewise).
     """
     settings = settings if settings is not None else TrainSettings()
+    ddp = from_env()  # a torchrun rank: see oneact_gym.policies.distributed
+    if ddp is not None:
+        settings = ddp.rank_settings(settings)
+        eval_env = eval_env if ddp.is_main else None
     if not _is_int(total_steps) or total_steps < 0:
         raise ValueError(f"total_steps must be an integer >= 0, got {total_steps!r}")
     total_steps = int(total_steps)
@@ -523,4 +544,10 @@ def train(
             check_resume(resume_from, policy, ds)
         state = _start_state(policy, ds, total_steps, settings, resume_from)
         callbacks, validation = _callbacks(settings, eval_env, user, resume_from)
-        return _run(state, callbacks, validation, settings)
+        if ddp is None:
+            return _run(state, callbacks, validation, settings)
+        ddp.start(policy)
+        try:
+            return _run(state, callbacks, validation, settings, ddp)
+        finally:
+            ddp.close()
