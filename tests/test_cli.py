@@ -169,7 +169,8 @@ def test_help_lists_commands_in_workflow_order(capsys):
     out = capsys.readouterr().out
     positions = [out.index(f"    {name}  ") for name in COMMANDS]
     assert positions == sorted(positions)
-    workflow = ["record", "demo", "augment", "validate", "train", "run", "bench", "hardware"]
+    workflow = ["record", "demo", "augment", "validate", "export", "train", "run", "eval"]
+    workflow += ["bench", "hardware"]
     assert list(COMMANDS) == workflow
 
 

@@ -71,6 +71,11 @@ COMMANDS: dict[str, Command] = {
         "rerun the same command to top the folder up",
     ),
     "validate": Command("oneact_gym.cli.validate", "check every episode file of a dataset"),
+    "export": Command(
+        "oneact_gym.cli.export",
+        "write a dataset as a LeRobotDataset v3.0 folder or a robomimic HDF5 file",
+        "rerun it: OUT is written only when complete",
+    ),
     "train": Command(
         "oneact_gym.cli.train",
         "train an ACT policy on a dataset",
@@ -79,6 +84,11 @@ COMMANDS: dict[str, Command] = {
     "run": Command(
         "oneact_gym.cli.run",
         "one demo -> augmented data -> trained ACT -> success rate of every ensembling mode",
+    ),
+    "eval": Command(
+        "oneact_gym.cli.evaluate",
+        "evaluate a saved policy (ours or a LeRobot one) in every execution mode",
+        "rerun the same command: finished modes are cached",
     ),
     "bench": Command(
         "oneact_gym.cli.bench",

@@ -6,6 +6,9 @@ import argparse
 
 from oneact_gym._text import plural
 from oneact_gym.cli._args import (
+    UserError,
+    add_backend_arguments,
+    backend_session,
     check_output_dir,
     comma_list,
     device_name,
@@ -14,6 +17,7 @@ from oneact_gym.cli._args import (
     positive_int,
     registered_task_list,
 )
+from oneact_gym.policies.config import PRESETS
 
 __all__ = ["BUDGET_CHOICES", "SUITE_CHOICES", "add_arguments", "run"]
 
@@ -41,6 +45,9 @@ _FIELDS = {
     "envs": "n_envs",
     "max_steps": "max_steps",
     "device": "device",
+    "obs": "obs",
+    "preset": "preset",
+    "image_size": "image_size",
 }
 
 
@@ -69,6 +76,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=comma_list(str, choices=lambda: PERTURBATION_CHOICES),
         default=None,
         help="--suite execution: clean and perturbations, each at two sizes (default: all)",
+    )
+    parser.add_argument(
+        "--obs",
+        choices=("state", "pixels"),
+        default=None,
+        help="input (default: the budget's; pixels picks the paper preset with CUDA, cpu-pixels "
+        "without, unless --preset names one)",
+    )
+    parser.add_argument(
+        "--preset", choices=sorted(PRESETS), default=None, help="ACT preset (default: the budget's)"
+    )
+    parser.add_argument(
+        "--image-size", type=positive_int, default=None, help="camera side [px] (--obs pixels)"
     )
     parser.add_argument("--out", default=None, help="output folder (default: bench_<budget>)")
     parser.add_argument(
@@ -117,12 +137,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--threads", type=positive_int, default=None, help="torch CPU threads (default: 1 on CPU)"
     )
+    _add_policy_arguments(parser)
     parser.add_argument("--list-variants", action="store_true", help="print the variants and exit")
+    add_backend_arguments(parser)
     parser.add_argument(
         "--no-progress", action="store_true", help="hide progress bars (stage lines stay)"
     )
     parser.add_argument(
         "--quiet", action="store_true", help="print only the final summary (implies --no-progress)"
+    )
+
+
+def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--policy NAME=DIR`` (repeatable) and ``--no-grid``."""
+    parser.add_argument(
+        "--policy",
+        dest="policies",
+        action="append",
+        type=_policy_spec,
+        default=None,
+        metavar="NAME=DIR",
+        help="also evaluate a saved policy folder, ours or LeRobot's (as oneact-gym eval loads "
+        "it), in the bench's variants on the grid's scenes; repeatable; reported in "
+        "policies.md/csv and appended to results.md",
+    )
+    parser.add_argument(
+        "--no-grid",
+        action="store_true",
+        help="with --policy: evaluate only the given policies (no grid models are trained)",
     )
 
 
@@ -137,21 +179,50 @@ def run(args: argparse.Namespace) -> int:
     changes = {f: getattr(args, a) for a, f in _FIELDS.items() if getattr(args, a) is not None}
     if args.steps is not None:
         changes["steps"] = {t: args.steps for t in task_names()}
-    cfg = replace(BUDGETS[args.budget], **changes)
+    budget = BUDGETS[args.budget]
+    if changes.get("obs", budget.obs) != budget.obs:
+        # another input than the budget's: its preset and image size follow the input
+        changes.setdefault("preset", None)
+        changes.setdefault("image_size", None)
+    cfg = replace(budget, **changes)
     if args.list_variants:
         for name, (mode, params) in all_variants(cfg.cutoffs).items():
             print(f"{name}: mode={mode} {params}")
         return 0
     out = Path(args.out or f"bench_{args.budget}")
     check_output_dir(out)
+    if args.policies and args.suite != "table1":
+        raise UserError("--policy works with --suite table1 only")
+    if args.no_grid and not args.policies:
+        raise UserError("--no-grid needs at least one --policy NAME=DIR")
     from oneact_gym.pipeline import set_torch_threads
 
     set_torch_threads(args.threads, cfg.device)
-    if args.suite == "execution":
-        return _run_execution(args, cfg, out)
-    result = run_benchmark(
-        cfg, out, progress_bar=not (args.no_progress or args.quiet), verbose=not args.quiet
-    )
+    if args.policies:
+        from oneact_gym.bench_policies import load_policies
+
+        args.policies = load_policies(cfg, args.policies)  # a bad --policy fails before the grid
+    if args.no_grid:
+        return _run_policies(args, cfg, out, None)
+    with backend_session(args) as ray_backend:
+        if args.suite == "execution":
+            return _run_execution(args, cfg, out)
+        if ray_backend is not None:
+            from oneact_gym.parallel.ray_bench import fill_grid
+
+            # Ray replay actors augment; the dataset is the same for any number of them
+            cfg = replace(cfg, workers=max(cfg.workers, ray_backend.cpus()))
+            fill_grid(
+                cfg,
+                out,
+                progress_bar=not (args.no_progress or args.quiet),
+                say=(lambda msg: None) if args.quiet else lambda msg: print(msg, flush=True),
+            )
+        result = run_benchmark(
+            cfg, out, progress_bar=not (args.no_progress or args.quiet), verbose=not args.quiet
+        )
+    if args.policies:
+        _run_policies(args, cfg, out, Path(result["files"]["md"]))
     print(Path(result["files"]["md"]).read_text())
     grid = " x ".join(
         (
@@ -163,6 +234,44 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"oneact-gym bench {args.budget}: {plural(len(result['cells']), 'cell')} ({grid}), "
         f"wall time {result['wall_time_s']:.0f} s; tables in {out}/results.md"
+    )
+    return 0
+
+
+def _policy_spec(text: str) -> tuple[str, str]:
+    """``argparse`` type of ``--policy``: ``NAME=DIR``."""
+    from oneact_gym.bench_policies import parse_policy_spec
+
+    try:
+        return parse_policy_spec(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _run_policies(
+    args: argparse.Namespace, cfg: object, out: object, grid_md: object | None
+) -> int:
+    """``--policy``: evaluate the saved policies, write ``policies.md/csv``; append the section
+    to the grid's ``results.md`` (the path ``grid_md``) or, with ``--no-grid``, print it."""
+    from pathlib import Path
+
+    from oneact_gym._io import atomic_write_text
+    from oneact_gym.bench_policies import policies_markdown, run_policies, write_policy_reports
+
+    say = (lambda msg: None) if args.quiet else lambda msg: print(msg, flush=True)
+    progress = not (args.no_progress or args.quiet)
+    folder = Path(str(out))
+    folder.mkdir(parents=True, exist_ok=True)
+    cells = run_policies(cfg, folder, args.policies, progress_bar=progress, say=say)
+    files = write_policy_reports(cells, cfg, folder)
+    if grid_md is not None:
+        md = Path(str(grid_md))
+        atomic_write_text(md, md.read_text() + "\n" + policies_markdown(cells, cfg))
+        return 0
+    print(Path(files["md"]).read_text())
+    print(
+        f"oneact-gym bench --policy: {plural(len(args.policies), 'policy', 'policies')}, "
+        f"{plural(len(cells), 'cell')}; tables in {files['md']}"
     )
     return 0
 

@@ -1,0 +1,61 @@
+"""``oneact-gym export DATA OUT --format lerobot|robomimic``: our dataset in another ecosystem's
+format (a LeRobotDataset v3.0 folder, or one robomimic HDF5 file)."""
+
+from __future__ import annotations
+
+import argparse
+
+from oneact_gym.cli._args import UserError, check_input_dir
+
+__all__ = ["FORMATS", "add_arguments", "run"]
+
+#: --format value -> what OUT becomes
+FORMATS: dict[str, str] = {
+    "lerobot": "a LeRobotDataset v3.0 folder (parquet + one mp4 per camera; needs [export])",
+    "robomimic": "one robomimic HDF5 file (data/demo_i/{obs,actions,...}, mask/train|valid)",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``oneact-gym export``."""
+    parser.add_argument(
+        "data", metavar="DATA", help="dataset folder written by `oneact-gym augment`"
+    )
+    parser.add_argument("out", metavar="OUT", help="new folder (lerobot) or .hdf5 file (robomimic)")
+    parser.add_argument(
+        "--format",
+        required=True,
+        choices=sorted(FORMATS),
+        help="; ".join(f"{k}: {v}" for k, v in FORMATS.items()),
+    )
+    parser.add_argument(
+        "--valid-fraction",
+        type=float,
+        default=0.1,
+        help="robomimic: share of demos in mask/valid (every round(1/f)-th demo)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Export and print one line naming what was written."""
+    check_input_dir(args.data, "DATA", "dataset folder written by `oneact-gym augment`")
+    if not 0.0 <= args.valid_fraction < 1.0:
+        raise UserError(f"--valid-fraction {args.valid_fraction}: must be in [0, 1)")
+    if args.format == "lerobot":
+        import json
+
+        from oneact_gym.export.lerobot import export_lerobot
+
+        out = export_lerobot(args.data, args.out)
+        info = json.loads((out / "meta" / "info.json").read_text())
+        what = (
+            f"LeRobotDataset v3.0: {info['total_episodes']} episodes, "
+            f"{info['total_frames']} frames at {info['fps']} fps"
+        )
+    else:
+        from oneact_gym.export.robomimic import export_robomimic
+
+        out = export_robomimic(args.data, args.out, valid_fraction=args.valid_fraction)
+        what = "robomimic HDF5"
+    print(f"wrote {out} ({what})")
+    return 0
