@@ -64,6 +64,8 @@ class TaskSpec:
             and stretches it only along its direction (:func:`oneact_gym.warp.push_warp_points`)
             instead of the paper's uniform scale, so the hand's contact offset behind the block
             and its heights keep their recorded size (``()``: the paper's warp everywhere).
+        train_steps_scale: the preset's default training steps are multiplied by this for the
+            task when ``run`` / ``train`` get no ``--steps`` (a harder task trains longer).
     """
 
     name: str
@@ -79,6 +81,7 @@ class TaskSpec:
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
     push_segments: tuple[str, ...] = ()
+    train_steps_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.name or not self.name.isidentifier():
@@ -94,6 +97,8 @@ class TaskSpec:
             raise ValueError(f"TaskSpec({self.name!r}).success_threshold_m must be > 0 metres")
         if self.record_steps < 2 or self.max_episode_steps < 1:
             raise ValueError(f"TaskSpec({self.name!r}): record_steps >= 2, max_episode_steps >= 1")
+        if not (isinstance(self.train_steps_scale, int | float) and self.train_steps_scale > 0):
+            raise ValueError(f"TaskSpec({self.name!r}).train_steps_scale must be > 0")
         if any(b not in self.bodies for b in self.push_segments):
             raise ValueError(f"TaskSpec({self.name!r}).push_segments must name bodies")
         if ":" not in self.entry_point:
@@ -103,6 +108,11 @@ class TaskSpec:
     def anchors(self) -> tuple[str, ...]:
         """The bodies a demonstration anchors to, in the order the hand reaches them."""
         return self.bodies
+
+    def default_train_steps(self, preset_steps: int) -> int:
+        """Training steps for this task when none are given: ``preset_steps`` (the preset's
+        default) times :attr:`train_steps_scale`, rounded."""
+        return max(1, round(preset_steps * self.train_steps_scale))
 
     @property
     def scene_dim(self) -> int:
@@ -296,6 +306,8 @@ _FETCH_PUSH = TaskSpec(
     bundled_demo="fetch_push.json",
     description="Fetch (gymnasium-robotics, MuJoCo) pushes a block with a closed gripper",
     push_segments=("target",),
+    # plain chunking reached 82 % at the cpu preset's 2000 steps and 94 % at 4000 (docs/results.md)
+    train_steps_scale=2.0,
 )
 _BUILTIN = (
     *_BUILTIN,
@@ -307,5 +319,6 @@ _BUILTIN = (
         bundled_demo="fetch_pick_and_place.json",
         description="Fetch (gymnasium-robotics, MuJoCo) picks a block and places it on a goal",
         push_segments=(),
+        train_steps_scale=1.0,
     ),
 )

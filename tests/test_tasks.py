@@ -78,3 +78,15 @@ def test_a_user_task_is_one_registration():
         TASKS.pop("user_push", None)
         ENV_IDS.pop("user_push", None)
         gym.registry.pop("UserTask/Push-v0", None)
+
+
+def test_default_training_steps_scale_per_task():
+    from oneact_gym.pipeline import RunConfig
+
+    assert get_task("fetch_push").default_train_steps(2000) == 4000
+    assert get_task("push").default_train_steps(2000) == 2000
+    assert RunConfig(task="fetch_push").steps == 4000
+    assert RunConfig(task="fetch_push", steps=10).steps == 10
+    assert RunConfig(task="fetch_pick_and_place").steps == 2000
+    with pytest.raises(ValueError, match="train_steps_scale must be > 0"):
+        dataclasses.replace(get_task("push"), train_steps_scale=0)
