@@ -308,15 +308,11 @@ def _quiet(msg: str) -> None:
     del msg
 
 
-def _run_task(
-    config: BenchConfig,
-    out: Path,
-    task: str,
-    variants: Mapping[str, tuple[str, dict[str, Any]]],
-    say: Callable[[str], None],
-    progress_bar: bool,
-) -> _Grid:
-    """Every (demos, seed) model of one task and its cells, on one set of evaluation envs."""
+def task_dataset(
+    config: BenchConfig, out: Path, task: str, progress_bar: bool
+) -> tuple[Path, dict[str, Any]]:
+    """The grid's dataset of ``task`` (``OUT/data/<task>``, the most demos any cell uses), made
+    or resumed: ``(folder, ensure_dataset's info)``. Every backend's bench builds it here."""
     data_dir = out / "data" / task
     info = ensure_dataset(
         task,
@@ -327,6 +323,19 @@ def _run_task(
         workers=config.workers,
         progress_bar=progress_bar,
     )
+    return data_dir, info
+
+
+def _run_task(
+    config: BenchConfig,
+    out: Path,
+    task: str,
+    variants: Mapping[str, tuple[str, dict[str, Any]]],
+    say: Callable[[str], None],
+    progress_bar: bool,
+) -> _Grid:
+    """Every (demos, seed) model of one task and its cells, on one set of evaluation envs."""
+    data_dir, info = task_dataset(config, out, task, progress_bar)
     say(f"[bench] {task}: {plural(info['n_episodes'], 'augmented demo')} in {data_dir}")
     grid: _Grid = {}
     with EvalEnvs(task, min(config.n_envs, config.episodes), config.env_kwargs()) as envs:

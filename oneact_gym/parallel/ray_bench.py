@@ -20,11 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from oneact_gym._io import atomic_write
-from oneact_gym.benchmark import BenchConfig, _run_model
+from oneact_gym.benchmark import BenchConfig, _run_model, task_dataset
 from oneact_gym.parallel.backend import import_ray
 from oneact_gym.stages import (
     EvalEnvs,
-    ensure_dataset,
     eval_cache_key,
     read_json,
     settings_hash,
@@ -162,16 +161,7 @@ def fill_grid(
     threads = torch.get_num_threads()
     refs: dict[Any, tuple[str, int, int]] = {}
     for task in config.tasks:
-        data_dir = out / "data" / task
-        ensure_dataset(
-            task,
-            data_dir,
-            max(config.demos),
-            obs=config.obs,
-            image_size=config.image_size,
-            workers=config.workers,
-            progress_bar=progress_bar,
-        )
+        data_dir, _ = task_dataset(config, out, task, progress_bar)
         todo = pending_models(config, out, task)
         if not todo:
             continue
