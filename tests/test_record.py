@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -19,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from oneact_gym.wrappers import DemoAugmentationEnv
+from xvfb_helpers import xvfb_display
 
 import oneact_gym  # noqa: F401 - registers the envs
 from oneact_gym.cli import main
@@ -338,25 +338,6 @@ def test_demo_show_and_trim(tmp_path, capsys):
 
 
 # --------------------------------------------------------------------------- the real window
-def _xvfb_display():
-    if not (shutil.which("Xvfb") and shutil.which("xdotool")):
-        pytest.skip("needs Xvfb and xdotool (apt-get install -y xvfb xdotool; .ci/run does)")
-    read, write = os.pipe()
-    proc = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
-        pass_fds=(write,),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    os.close(write)
-    with os.fdopen(read) as f:
-        number = f.readline().strip()
-    if not number:
-        proc.kill()
-        pytest.skip("Xvfb did not start")
-    return proc, f":{number}"
-
-
 def _wait_for(path: Path, text: str, timeout: float) -> str:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -391,7 +372,7 @@ def test_keyboard_in_the_pybullet_window_under_xvfb(tmp_path):
     """`oneact-gym record --device keyboard` in PyBullet's GUI window under Xvfb: real key
     presses sent to the window (xdotool) move the hand, grasp and release set the anchors,
     Enter finishes, Enter keeps: the demo loads, and its event stream re-records it."""
-    xvfb, display = _xvfb_display()
+    xvfb, display = xvfb_display()
     env = {**os.environ, "DISPLAY": display}
     log = tmp_path / "log.txt"
     out = tmp_path / "demo.json"
@@ -506,7 +487,7 @@ print("IDENTICAL" if np.array_equal(out[0], out[1]) else "DIFFERENT")
 def test_human_render_mode_has_the_headless_physics():
     """PyBullet's GUI window (under Xvfb) changes nothing: the same seed and actions give the
     same states and scenes as the headless env, bit for bit."""
-    xvfb, display = _xvfb_display()
+    xvfb, display = xvfb_display()
     try:
         done = subprocess.run(
             [sys.executable, "-c", _SAME_PHYSICS],

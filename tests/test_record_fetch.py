@@ -10,7 +10,6 @@ it with xdotool.
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from oneact_gym.wrappers import DemoAugmentationEnv
+from xvfb_helpers import xvfb_display
 
 import oneact_gym  # noqa: F401 - registers the envs
 from oneact_gym.cli import main
@@ -167,25 +167,6 @@ def test_headless_fetch_recording_loads_augments_and_replays(tmp_path, capsys, t
 
 
 # --------------------------------------------------------------------------- the window
-def _xvfb_display():
-    if not (shutil.which("Xvfb") and shutil.which("xdotool")):
-        pytest.skip("needs Xvfb and xdotool (apt-get install -y xvfb xdotool; .ci/run does)")
-    read, write = os.pipe()
-    proc = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
-        pass_fds=(write,),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    os.close(write)
-    with os.fdopen(read) as f:
-        number = f.readline().strip()
-    if not number:
-        proc.kill()
-        pytest.skip("Xvfb did not start")
-    return proc, f":{number}"
-
-
 def _stop(proc: subprocess.Popen) -> None:
     proc.kill()
     proc.wait()
@@ -251,7 +232,7 @@ def test_fetch_human_render_mode_has_the_headless_physics():
     """MuJoCo's viewer window (under Xvfb, a frame per step, a status line) changes nothing:
     the same seed and actions give the same states and scenes as headless, bit for bit; and
     the window works beside the env's offscreen (EGL) cameras."""
-    xvfb, display = _xvfb_display()
+    xvfb, display = xvfb_display()
     try:
         done = subprocess.run(
             [sys.executable, "-c", _SAME_PHYSICS],
@@ -284,7 +265,7 @@ def test_keyboard_in_the_mujoco_window_under_xvfb(tmp_path):
     under Xvfb: real key presses sent to the window (xdotool) move the hand while held, space
     toggles the gripper (not the viewer's pause) and sets the anchors at grasp and release,
     Enter finishes, Enter keeps: the demo loads, and its event stream re-records it."""
-    xvfb, display = _xvfb_display()
+    xvfb, display = xvfb_display()
     env = {**os.environ, "DISPLAY": display}
     log = tmp_path / "log.txt"
     out = tmp_path / "demo.json"
