@@ -302,6 +302,9 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
             # how the arm is drawn in the images (envs/cameras.py): an identity key, ``None``
             # without cameras (state datasets made before the key existed still match)
             "robot_meshes": getattr(base, "robot_meshes", None) if base.cameras else None,
+            # camera poses and goal colours (envs/cameras.py): images made before the iso view
+            # was framed on the workspace (#13) are other images
+            "camera_layout": getattr(base, "camera_layout", None) if base.cameras else None,
             "control_period_s": float(base.control_period_s),
             "k_pos": base.controller.k_pos,
             "k_grip": base.controller.k_grip,

@@ -59,6 +59,7 @@ IDENTITY_KEYS = (
     "cameras",
     "image_size",
     "robot_meshes",
+    "camera_layout",
     "replay_steps",
     "record_threshold_m",
     "blend_steps",

@@ -29,9 +29,12 @@ __all__ = [
     "CAMERA_NAMES",
     "CameraSpec",
     "CAMERAS",
+    "GOAL_COLORS",
     "ROBOT_MESHES",
     "Renderer",
+    "camera_layout",
     "coarse_panda_urdf_text",
+    "color_goal_markers",
     "panda_meshes",
 ]
 
@@ -70,7 +73,12 @@ class CameraSpec:
 
 # The wrist camera sits behind and above the fingers, looking down past them (the hand keeps a
 # fixed orientation in these tasks, so an EE-relative offset is a hand-mounted camera). The iso
-# camera looks at the workspace centre from the far corner of the table, as in the paper's figure.
+# camera looks at the workspace centre from the far corner of the table, as in the paper's figure,
+# framed on the workspace: the square where objects and goals are sampled (+-0.15 m, +-0.17 m
+# with a block's edges) spans ~50 x 40 of 64 px (a 4 cm block ~5 px), and the hand stays in view
+# 0.25 m above it (tests/test_camera_layout.py). The first iso view
+# (eye 0.55 m out on each axis, 45 deg) showed the whole table: the square spanned ~35 x 20 px and
+# a block ~3 px, too small for cpu-pixels to find (docs/results.md, #13).
 CAMERAS: dict[str, CameraSpec] = {
     "wrist": CameraSpec(
         name="wrist",
@@ -83,12 +91,39 @@ CAMERAS: dict[str, CameraSpec] = {
     "iso": CameraSpec(
         name="iso",
         mounted=False,
-        eye=(0.55, 0.55, 0.55),
-        target=(-0.05, 0.0, 0.0),
+        eye=(0.35, 0.35, 0.40),
+        target=(0.0, 0.0, 0.05),
         up=(0.0, 0.0, 1.0),
-        fov_deg=45.0,
+        fov_deg=50.0,
     ),
 }
+
+#: RGB of the goal markers in every image (panda-gym draws each goal in its object's colour, as a
+#: translucent "ghost"; the TinyRenderer ignores alpha, so a goal looked exactly like its object)
+GOAL_COLORS: dict[str, tuple[float, float, float]] = {
+    "target": (0.9, 0.1, 0.1),  # push, pick-and-place: red (the object is green)
+    "target1": (0.9, 0.1, 0.1),  # stack: red for the blue object1
+    "target2": (0.9, 0.8, 0.1),  # stack: yellow for the green object2
+}
+
+
+def camera_layout(cameras: tuple[str, ...]) -> dict[str, Any]:
+    """What the images of ``cameras`` depend on besides the scene: each camera's pose and field
+    of view and the goal markers' colours (a dataset identity key: images made with another
+    layout are other images)."""
+    specs = {name: [list(CAMERAS[name].eye), list(CAMERAS[name].target), CAMERAS[name].fov_deg]
+             for name in cameras}  # fmt: skip
+    return {"cameras": specs, "goal_colors": {k: list(v) for k, v in GOAL_COLORS.items()}}
+
+
+def color_goal_markers(sim: Any) -> None:
+    """Redraw the goal markers of panda-gym's ``sim`` in :data:`GOAL_COLORS` (visual only; the
+    markers keep panda-gym's alpha, which the GUI shows)."""
+    for body, rgb in GOAL_COLORS.items():
+        if body in sim._bodies_idx:
+            client = sim.physics_client
+            alpha = client.getVisualShapeData(sim._bodies_idx[body])[0][7][3]
+            client.changeVisualShape(sim._bodies_idx[body], -1, rgbaColor=[*rgb, alpha])
 
 
 class Renderer:

@@ -24,7 +24,13 @@ import numpy as np
 from gymnasium.utils import RecordConstructorArgs
 
 from oneact_gym.envs._quiet import quiet_c_output
-from oneact_gym.envs.cameras import CAMERA_NAMES, Renderer, panda_meshes
+from oneact_gym.envs.cameras import (
+    CAMERA_NAMES,
+    Renderer,
+    camera_layout,
+    color_goal_markers,
+    panda_meshes,
+)
 from oneact_gym.envs.controller import DEFAULT_K_GRIP, DEFAULT_K_POS, ProportionalController
 from oneact_gym.envs.spaces import (
     OBS_MODES,
@@ -227,7 +233,10 @@ class OneActTaskEnv(gym.Env, RecordConstructorArgs):
                 control_type="ee",
             )
         self.robot_meshes = robot_meshes
+        #: camera poses and goal-marker colours of the images (a dataset identity key)
+        self.camera_layout = camera_layout(self.cameras)
         self.task = _make_task(task, self.sim)
+        color_goal_markers(self.sim)
         self._renderer = Renderer(self.sim.physics_client, self.image_size, renderer)
         self._render_renderer: Renderer | None = None
         self._renderer_backend = renderer

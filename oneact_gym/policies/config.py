@@ -320,7 +320,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 # stage, or one token per keypoint cost 2-10x the step time)
 PRESETS["cpu-pixels"] = dict(
     PRESETS["cpu"],
-    lr_backbone=1e-4,
+    # 3e-4 for both: at 1000 steps val/l1 0.22 vs 0.32 with the cpu preset's 1e-4 (docs/results.md)
+    lr=3e-4,
+    lr_backbone=3e-4,
     backbone="conv",
     image_tokens="camera",
     n_keypoints=32,
