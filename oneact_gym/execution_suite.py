@@ -54,8 +54,10 @@ RULES: tuple[str, ...] = (
     "cogact",
     "async",
     "bid",
+    "consensus",
 )
-"""The rules of the suite (the names of its CSV); ``docs/ensembling.md`` writes each down."""
+"""The rules of the suite (the names of its CSV); ``docs/ensembling.md`` writes each down.
+``consensus`` is this project's own rule (issue #14, :mod:`oneact_gym.wrappers.consensus`)."""
 
 PERTURBATION_SIZES: dict[str, tuple[float, ...]] = {
     "displace": (0.04, 0.08),  # metres, once per episode in steps 10..30

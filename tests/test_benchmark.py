@@ -244,7 +244,7 @@ def test_execution_suite_names_match_the_cli_and_the_issue():
 
     assert RULES == RULE_CHOICES
     assert RULES == ("none", "chunk_m", "fixed", "adaptive", "adaptive+reset", "cogact",
-                     "async", "bid")  # fmt: skip
+                     "async", "bid", "consensus")  # fmt: skip (the issue's eight, then ours)
     assert ("clean", *PERTURBATION_SIZES) == PERTURBATION_CHOICES
     assert all(len(s) == 2 for s in PERTURBATION_SIZES.values())
     assert set(rule_table()) == set(RULES)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from oneact_gym.wrappers.bidirectional import BidirectionalDecodingWrapper, ChunkSampler
+from oneact_gym.wrappers.consensus import ConsensusEnsembler
 from oneact_gym.wrappers.demo_augmentation import AugmentationReport, DemoAugmentationEnv
 from oneact_gym.wrappers.ensemble_modes import ENSEMBLE_MODES, ENSEMBLE_VARIANTS, EXECUTION_MODES
 from oneact_gym.wrappers.ensembler import EnsembleConfig, TemporalEnsembler
@@ -25,6 +26,7 @@ __all__: list[str] = [
     "BidirectionalDecodingWrapper",
     "ChunkSampler",
     "CogACTEnsembler",
+    "ConsensusEnsembler",
     "DemoAugmentationEnv",
     "DisplaceObject",
     "ENSEMBLE_MODES",

@@ -99,10 +99,13 @@ EXECUTION_MODES: dict[str, dict[str, Any]] = {
     # LeRobot's asynchronous inference with its defaults (chunk_size_threshold 0.5,
     # weighted_average); the inference delay is a parameter (0: the chunk arrives at once)
     "async": {"threshold": 0.5, "delay_steps": 0, "aggregate": "weighted_average"},
+    # Ours (issue #14): chunk_m's m = 5, averaging the overlapping chunks whose position is
+    # within tol = 1 cm of the newest chunk's (rule: wrappers/consensus.py)
+    "consensus": {"n_action_steps": 5, "tol": 0.01},
 }
-"""The field's other execution rules (not ensembler presets): ``TemporalEnsembleWrapper`` runs
-them by name; ``bid`` (sampled chunks) is :class:`oneact_gym.wrappers.bidirectional.
-BidirectionalDecodingWrapper`."""
+"""The field's other execution rules (not ensembler presets), and our ``consensus``:
+``TemporalEnsembleWrapper`` runs them by name; ``bid`` (sampled chunks) is
+:class:`oneact_gym.wrappers.bidirectional.BidirectionalDecodingWrapper`."""
 
 ENSEMBLE_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {**PAPER_VARIANTS, **EXTRA_VARIANTS}
 """All named variants: :data:`PAPER_VARIANTS` plus :data:`EXTRA_VARIANTS`."""

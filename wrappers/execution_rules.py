@@ -6,7 +6,11 @@ drives (``needs_chunk``, ``update(chunks)``, ``reset``, ``diagnostics``, ``episo
 ``TemporalEnsembleWrapper(policy, mode="cogact")`` / ``mode="async"`` run them around any chunk
 policy. ``chunk_m`` (execute the first ``m`` actions, re-query) is the ensembler's plain chunking
 with ``n_action_steps = m``; ``bid`` needs sampled chunks and lives in
-:mod:`oneact_gym.wrappers.bidirectional`. ``docs/ensembling.md`` writes every rule down.
+:mod:`oneact_gym.wrappers.bidirectional`; ``consensus`` (this project's own rule: ``chunk_m``
+averaging the overlapping chunks that agree with the newest) lives in
+:mod:`oneact_gym.wrappers.consensus` and is registered in :data:`RULE_CLASSES` here. The shared
+base :class:`~oneact_gym.wrappers.stream_rule._StreamRule` is in
+:mod:`oneact_gym.wrappers.stream_rule`. ``docs/ensembling.md`` writes every rule down.
 
 CogACT (``cogact``; CogACT's ``AdaptiveEnsembler``, ``sim_cogact/adaptive_ensemble.py``)
 ---------------------------------------------------------------------------------------
@@ -47,12 +51,12 @@ is answered here.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-from oneact_gym.wrappers.ensembler import env_index
+from oneact_gym.wrappers.consensus import ConsensusEnsembler
+from oneact_gym.wrappers.stream_rule import _check_int, _per_dim, _StreamRule
 
 __all__ = [
     "AGGREGATE_FUNCTIONS",
@@ -70,24 +74,6 @@ AGGREGATE_FUNCTIONS: dict[str, tuple[float, float]] = {
     "conservative": (0.7, 0.3),
 }
 """LeRobot's aggregate functions as ``(weight of the old action, weight of the new one)``."""
-
-
-def _per_dim(name: str, value: Any, action_dim: int, default: float) -> np.ndarray:
-    if value is None:
-        return np.full(action_dim, default, dtype=np.float64)
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim == 0:
-        arr = np.full(action_dim, float(arr))
-    if arr.shape != (action_dim,) or not np.isfinite(arr).all():
-        raise ValueError(f"{name} must be a finite scalar or have shape ({action_dim},)")
-    return arr.copy()
-
-
-def _check_int(name: str, value: Any, low: int, allow_none: bool = False) -> None:
-    if value is None and allow_none:
-        return
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise ValueError(f"{name} must be an int >= {low}; got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -150,80 +136,6 @@ class AsyncConfig:
     def names(cls) -> tuple[str, ...]:
         """The accepted parameter names."""
         return tuple(f.name for f in fields(cls))
-
-
-class _StreamRule:
-    """What every rule shares: streams, the step counter, per-episode statistics."""
-
-    config: Any
-    _ensemble_like = True  # the wrapper's "uses the std" test reads config.ensemble/adaptive
-
-    def __init__(self, chunk_size: int, action_dim: int, n_envs: int) -> None:
-        for name, value in (("chunk_size", chunk_size), ("action_dim", action_dim),
-                            ("n_envs", n_envs)):  # fmt: skip
-            _check_int(name, value, 1)
-        self.chunk_size, self.action_dim, self.n_envs = (
-            int(chunk_size),
-            int(action_dim),
-            int(n_envs),
-        )
-        self._t = 0
-        self._ep_start = np.zeros(self.n_envs, dtype=np.intp)
-        self._reset_count = np.zeros(self.n_envs, dtype=np.intp)
-        self._d_n = np.zeros(self.n_envs, dtype=np.intp)
-        self._queries = np.zeros(self.n_envs, dtype=np.intp)
-
-    @property
-    def n_groups(self) -> int:
-        """One group (the rules here weigh whole actions)."""
-        return 1
-
-    def reset(self, env_indices: Sequence[int] | np.ndarray | int | None = None) -> None:
-        """Clear the streams ``env_indices`` (``None``: all)."""
-        idx = self._env_index(env_indices)
-        self._ep_start[idx] = self._t
-        self._queries[idx] = 0
-        self._clear(idx)
-
-    def _clear(self, idx: np.ndarray) -> None:
-        raise NotImplementedError
-
-    @property
-    def diagnostics(self) -> dict[str, np.ndarray]:
-        """Per-stream diagnostics of the last update (no k, no resets for these rules)."""
-        nan = np.full((self.n_envs, 1), np.nan)
-        none = np.zeros(self.n_envs, dtype=bool)
-        return {
-            "k": nan,
-            "k_adaptive": nan.copy(),
-            "n_candidates": self._d_n.copy(),
-            "reset_triggered": none,
-            "reset_active": none.copy(),
-            "reset_count": self._reset_count.copy(),
-        }
-
-    @property
-    def episode_stats(self) -> dict[str, np.ndarray]:
-        """``steps``, ``resets`` (0) and ``mean_k`` (NaN) since each stream's reset."""
-        steps = self._t - self._ep_start
-        return {
-            "steps": steps,
-            "resets": self._reset_count.copy(),
-            "mean_k": np.full((self.n_envs, 1), np.nan),
-            "queries": self._queries.copy(),
-        }
-
-    def _check_chunks(self, chunks: Any) -> np.ndarray:
-        if hasattr(chunks, "detach") and hasattr(chunks, "cpu"):
-            chunks = chunks.detach().cpu().numpy()
-        x = np.asarray(chunks, dtype=np.float64)
-        shape = (self.n_envs, self.chunk_size, self.action_dim)
-        if x.shape != shape:
-            raise ValueError(f"chunks must have shape {shape} (n_envs, H, A); got {x.shape}")
-        return x
-
-    def _env_index(self, env_indices: Any) -> np.ndarray:
-        return env_index(env_indices, self.n_envs)
 
 
 class CogACTEnsembler(_StreamRule):
@@ -377,5 +289,9 @@ class AsyncChunkQueue(_StreamRule):
         return out
 
 
-RULE_CLASSES: dict[str, type[_StreamRule]] = {"cogact": CogACTEnsembler, "async": AsyncChunkQueue}
+RULE_CLASSES: dict[str, type[_StreamRule]] = {
+    "cogact": CogACTEnsembler,
+    "async": AsyncChunkQueue,
+    "consensus": ConsensusEnsembler,
+}
 """Mode name -> rule class, for the modes :class:`TemporalEnsembleWrapper` builds from here."""

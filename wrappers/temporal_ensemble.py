@@ -108,8 +108,8 @@ class TemporalEnsembleWrapper:
             ``(H, A)`` for one unbatched observation), or a callable with that signature.
         mode: a preset of :data:`ENSEMBLE_MODES` (``"none"``, ``"fixed"``, ``"adaptive"``,
             ``"reset"``, ``"adaptive+reset"``) or a rule of :data:`EXECUTION_MODES`
-            (``"chunk_m"``, ``"cogact"``, ``"async"``; see
-            :mod:`oneact_gym.wrappers.execution_rules`).
+            (``"chunk_m"``, ``"cogact"``, ``"async"``, and ours, ``"consensus"``; see
+            :mod:`oneact_gym.wrappers.execution_rules`, :mod:`oneact_gym.wrappers.consensus`).
         observation_space: optional gymnasium space of *one* observation, used to tell a single
             observation from a batch; defaults to ``policy.observation_space`` when present.
             For a Dict space with a 1-D ``state`` (every OneAct env) the test is

@@ -29,7 +29,9 @@ BUDGET_CHOICES = ("smoke", "cpu", "paper")
 #: (oneact_gym.execution_suite), on the same models
 SUITE_CHOICES = ("table1", "execution")
 #: written out for the same reason as BUDGET_CHOICES (a test keeps them equal to the suite's)
-RULE_CHOICES = ("none", "chunk_m", "fixed", "adaptive", "adaptive+reset", "cogact", "async", "bid")
+RULE_CHOICES = (
+    "none", "chunk_m", "fixed", "adaptive", "adaptive+reset", "cogact", "async", "bid", "consensus"
+)  # fmt: skip
 PERTURBATION_CHOICES = ("clean", "displace", "obs_noise", "action_noise", "latency")
 
 # option -> BenchConfig field, for the options that override the budget's value as given
