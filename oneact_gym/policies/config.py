@@ -332,7 +332,8 @@ PRESETS["cpu-pixels"] = dict(
 #: Training steps ``oneact-gym train`` uses when ``--steps`` is not given. ``paper``: the
 #: published 2000 epochs of 100 episodes at batch 8 (one ACT epoch samples each episode once);
 #: ``cpu``: where 100 augmented push demos reach 100 % plain-chunking success (docs/act.md).
-PRESET_DEFAULT_STEPS: dict[str, int] = {"paper": 25000, "cpu": 2000, "cpu-pixels": 3000}
+#: ``cpu-pixels``: 100 push demos reach 92 % plain chunking at 6000 steps, 54 % at 3000 (#13).
+PRESET_DEFAULT_STEPS: dict[str, int] = {"paper": 25000, "cpu": 2000, "cpu-pixels": 6000}
 
 #: camera image side [px] ``run`` and ``bench`` use with a preset when none is given (others: 96)
 PRESET_IMAGE_SIZE: dict[str, int] = {"cpu-pixels": 64}
