@@ -183,7 +183,7 @@ def test_default_preset_follows_cuda(monkeypatch):
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     cfg = RunConfig(obs="pixels")
-    assert (cfg.preset, cfg.image_size, cfg.steps) == ("cpu-pixels", 64, 3000)
+    assert (cfg.preset, cfg.image_size, cfg.steps) == ("cpu-pixels", 64, 6000)
     assert "no CUDA" in cfg.preset_reason
     assert cfg.model_config().backbone == "conv"
     named = RunConfig(obs="pixels", preset="paper")
