@@ -143,7 +143,7 @@ def test_tiny_tol_is_chunk_m(m):
 
 # ---------------------------------------------------------------------- the wrapper
 def test_wrapper_runs_consensus_with_its_preset_and_queries_like_chunk_m():
-    assert EXECUTION_MODES["consensus"] == {"n_action_steps": 5, "tol": 0.01}
+    assert EXECUTION_MODES["consensus"] == {"n_action_steps": 5, "tol": 0.1}
     assert RULE_CLASSES["consensus"] is ConsensusEnsembler
     H = 10
 

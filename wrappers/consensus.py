@@ -10,7 +10,7 @@ This project's own execution rule (issue #14, item 4), numpy-only, with the inte
 The rule
 --------
 Parameters: ``n_action_steps`` ``m`` (int >= 1, default 5, at most the chunk size ``H``), ``tol``
-(metres, > 0, default 0.01), ``horizon`` (chunks kept; default ``None`` = ``ceil(H / m)``, i.e.
+(metres, > 0, default 0.1), ``horizon`` (chunks kept; default ``None`` = ``ceil(H / m)``, i.e.
 every stored chunk that still covers the step; a larger value is the same as ``None``).
 
 1. Each stream queries a chunk every ``m`` control steps, at its episode's steps ``0, m, 2m, ...``,
@@ -69,7 +69,7 @@ class ConsensusConfig:
     """
 
     n_action_steps: int = 5
-    tol: float = 0.01
+    tol: float = 0.1
     horizon: int | None = None
     action_scale: Any = None
     action_offset: Any = None

@@ -100,8 +100,10 @@ EXECUTION_MODES: dict[str, dict[str, Any]] = {
     # weighted_average); the inference delay is a parameter (0: the chunk arrives at once)
     "async": {"threshold": 0.5, "delay_steps": 0, "aggregate": "weighted_average"},
     # Ours (issue #14): chunk_m's m = 5, averaging the overlapping chunks whose position is
-    # within tol = 1 cm of the newest chunk's (rule: wrappers/consensus.py)
-    "consensus": {"n_action_steps": 5, "tol": 0.01},
+    # within tol = 10 cm of the newest chunk's (rule: wrappers/consensus.py). m and tol were
+    # chosen on scenes the suite does not report on (benchmarks/consensus_tuning.py,
+    # docs/results.md): tol 1 / 2 / 5 / 10 cm / inf gave 71.9 / 71.2 / 75.4 / 75.5 / 75.6 %
+    "consensus": {"n_action_steps": 5, "tol": 0.1},
 }
 """The field's other execution rules (not ensembler presets), and our ``consensus``:
 ``TemporalEnsembleWrapper`` runs them by name; ``bid`` (sampled chunks) is
