@@ -167,7 +167,7 @@ def test_wrapper_runs_consensus_with_its_preset_and_queries_like_chunk_m():
 
     w, _ = run()
     cfg = w.ensembler.config
-    assert (cfg.n_action_steps, cfg.tol, w.ensembler.horizon) == (5, 0.01, 2)
+    assert (cfg.n_action_steps, cfg.tol, w.ensembler.horizon) == (5, 0.1, 2)
     assert isinstance(w.ensembler, ConsensusEnsembler) and "consensus" in repr(w)
     # the scripted chunker re-plans from where the arm is (cm away from the old plan): with a
     # 20 cm tolerance the older chunk agrees and both are averaged on steps 5-9, 10-14, ...
