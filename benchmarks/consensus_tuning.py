@@ -39,13 +39,13 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
 
     import torch
+    from oneact_gym.wrappers.perturbations import make_perturbation
+    from oneact_gym.wrappers.temporal_ensemble import TemporalEnsembleWrapper
 
     from oneact_gym.envs.controller import EVAL_K_POS
     from oneact_gym.evaluation import evaluate_success
     from oneact_gym.policies import ActionChunkPolicy
     from oneact_gym.stages import EvalEnvs
-    from oneact_gym.wrappers.perturbations import make_perturbation
-    from oneact_gym.wrappers.temporal_ensemble import TemporalEnsembleWrapper
 
     torch.set_num_threads(1)
     ms = [int(v) for v in _floats(args.m)]
@@ -85,7 +85,8 @@ def main(argv: list[str] | None = None) -> None:
     print("|---|" + "---|" * (len(cols) + 1))
     for n in names:
         vals = [100.0 * wins[(n, c)][0] / wins[(n, c)][1] for c in cols]
-        print(f"| {n} | " + " | ".join(f"{v:.0f}" for v in vals) + f" | {sum(vals) / len(vals):.1f} |")
+        cells = " | ".join(f"{v:.0f}" for v in vals)
+        print(f"| {n} | {cells} | {sum(vals) / len(vals):.1f} |")
     print(f"\nwall time {time.perf_counter() - t0:.0f} s")
 
 
