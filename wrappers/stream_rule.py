@@ -12,20 +12,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from oneact_gym.wrappers.ensembler import env_index
+from oneact_gym.wrappers.ensembler import _per_dim, env_index
 
 __all__ = ["_StreamRule", "_check_int", "_per_dim"]
-
-
-def _per_dim(name: str, value: Any, action_dim: int, default: float) -> np.ndarray:
-    if value is None:
-        return np.full(action_dim, default, dtype=np.float64)
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim == 0:
-        arr = np.full(action_dim, float(arr))
-    if arr.shape != (action_dim,) or not np.isfinite(arr).all():
-        raise ValueError(f"{name} must be a finite scalar or have shape ({action_dim},)")
-    return arr.copy()
 
 
 def _check_int(name: str, value: Any, low: int, allow_none: bool = False) -> None:
