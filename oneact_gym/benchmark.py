@@ -94,6 +94,16 @@ def table1_tasks() -> tuple[str, ...]:
     return tuple(t for t in task_names() if t in in_paper)
 
 
+#: Training steps per task a grid trains with each ACT preset when no steps are given (``bench
+#: --steps``). ``cpu``: where 100 state demos reach their plateau (docs/results.md); ``cpu-pixels``:
+#: twice that (100 push demos: 92 % at 6000 steps, 54-64 % at 3000; #13); ``paper``: 20000.
+PRESET_BENCH_STEPS: dict[str, dict[str, int]] = {
+    "cpu": {"push": 3000, "pick_and_place": 3000, "stack": 6000},
+    "cpu-pixels": {"push": 6000, "pick_and_place": 6000, "stack": 12000},
+    "paper": {"push": 20000, "pick_and_place": 20000, "stack": 20000},
+}
+
+
 @dataclass
 class BenchConfig:
     """One benchmark grid (sizes in demos / episodes / gradient steps).
@@ -104,7 +114,8 @@ class BenchConfig:
         demos: augmented-demo counts.
         seeds: training seeds (one model per seed).
         episodes: evaluation episodes per cell.
-        steps: training steps per task (a task not listed: 3000).
+        steps: training steps per task (a task not listed: 3000; ``None``: the preset's,
+            :data:`PRESET_BENCH_STEPS`).
         obs: ``"state"`` or ``"pixels"``.
         preset: ACT preset (``None``: ``"cpu"`` for state; for pixels ``"paper"`` where CUDA
             is available, else ``"cpu-pixels"``: :func:`oneact_gym.policies.config.default_preset`).
@@ -125,9 +136,7 @@ class BenchConfig:
     demos: tuple[int, ...] = DEMOS
     seeds: tuple[int, ...] = (0, 1)
     episodes: int = 50
-    steps: dict[str, int] = field(
-        default_factory=lambda: {"push": 3000, "pick_and_place": 3000, "stack": 6000}
-    )
+    steps: dict[str, int] | None = None
     obs: str = "state"
     preset: str | None = None
     variants: tuple[str, ...] | None = None
@@ -166,17 +175,17 @@ class BenchConfig:
                 raise ValueError(f"{name} must be an integer >= {low}, got {getattr(self, name)!r}")
         if self.max_steps is not None and not _is_int(self.max_steps, 1):
             raise ValueError(f"max_steps must be an integer >= 1 or None, got {self.max_steps!r}")
+        if self.obs not in ("state", "pixels"):
+            raise ValueError(f"obs must be 'state' or 'pixels', got {self.obs!r}")
+        if self.preset not in PRESET_BENCH_STEPS:
+            raise ValueError(
+                f"preset must be one of {sorted(PRESET_BENCH_STEPS)}, got {self.preset!r}"
+            )
+        if self.steps is None:
+            self.steps = dict(PRESET_BENCH_STEPS[str(self.preset)])
         bad_steps = {t: n for t, n in dict(self.steps).items() if not _is_int(n, 0)}
         if bad_steps:
             raise ValueError(f"steps must be integers >= 0 per task, got {bad_steps}")
-        if self.obs not in ("state", "pixels"):
-            raise ValueError(f"obs must be 'state' or 'pixels', got {self.obs!r}")
-        from oneact_gym.policies.config import PRESET_DEFAULT_STEPS
-
-        if self.preset not in PRESET_DEFAULT_STEPS:
-            raise ValueError(
-                f"preset must be one of {sorted(PRESET_DEFAULT_STEPS)}, got {self.preset!r}"
-            )
         if not all(
             isinstance(c, (int, float)) and math.isfinite(c) and c > 0 for c in self.cutoffs
         ):
@@ -249,7 +258,6 @@ BUDGETS: dict[str, BenchConfig] = {
     "paper": BenchConfig(
         obs="pixels",
         preset="paper",
-        steps={"push": 20000, "pick_and_place": 20000, "stack": 20000},
         n_envs=10,
     ),
 }

@@ -210,6 +210,33 @@ def test_bench_picks_the_camera_preset_for_its_input(monkeypatch):
     assert BenchConfig(obs="pixels").preset == "paper"
 
 
+def _bench_cfg(*argv: str):
+    from oneact_gym.cli import build_parser
+    from oneact_gym.cli.bench import bench_config
+
+    return bench_config(build_parser("bench").parse_args(["bench", *argv]))
+
+
+def test_bench_trains_a_camera_preset_with_its_own_steps(monkeypatch):
+    from oneact_gym.benchmark import BUDGETS, PRESET_BENCH_STEPS
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    state = _bench_cfg("--budget", "cpu")
+    assert (state.preset, state.steps) == ("cpu", PRESET_BENCH_STEPS["cpu"])
+    pixels = _bench_cfg("--budget", "cpu", "--obs", "pixels")
+    assert (pixels.preset, pixels.image_size) == ("cpu-pixels", 64)
+    assert pixels.steps == PRESET_BENCH_STEPS["cpu-pixels"]
+    assert pixels.steps["push"] == 2 * state.steps["push"]  # 6000: where push pixels plateau
+    given = _bench_cfg("--budget", "cpu", "--obs", "pixels", "--steps", "123")
+    assert set(given.steps.values()) == {123}
+    # a budget with its own sizes keeps them for another input (smoke stays minutes)
+    smoke = _bench_cfg("--budget", "smoke", "--obs", "pixels")
+    assert smoke.preset == "cpu-pixels" and smoke.steps == BUDGETS["smoke"].steps
+    named = _bench_cfg("--budget", "paper", "--preset", "cpu-pixels")
+    assert named.steps == PRESET_BENCH_STEPS["cpu-pixels"]
+    assert BUDGETS["paper"].steps == PRESET_BENCH_STEPS["paper"]
+
+
 _GPU_SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "gpu_pixels.sh"
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from oneact_gym._text import plural
 from oneact_gym.cli._args import (
@@ -19,7 +20,10 @@ from oneact_gym.cli._args import (
 )
 from oneact_gym.policies.config import PRESETS
 
-__all__ = ["BUDGET_CHOICES", "SUITE_CHOICES", "add_arguments", "run"]
+if TYPE_CHECKING:
+    from oneact_gym.benchmark import BenchConfig
+
+__all__ = ["BUDGET_CHOICES", "SUITE_CHOICES", "add_arguments", "bench_config", "run"]
 
 #: the keys of ``oneact_gym.benchmark.BUDGETS``, written out because importing the benchmark
 #: triples the start-up time of ``--help`` (a test keeps the two equal)
@@ -170,12 +174,16 @@ def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run or resume the grid, print the Markdown tables and a one-line summary."""
-    from dataclasses import replace
-    from pathlib import Path
+def bench_config(args: argparse.Namespace) -> BenchConfig:
+    """The grid ``args`` asks for: the ``--budget``'s, with the options given overriding it.
 
-    from oneact_gym.benchmark import BUDGETS, all_variants, run_benchmark
+    Another ``--obs`` than the budget's picks that input's preset and image size; another preset
+    than the budget's trains with that preset's steps (``PRESET_BENCH_STEPS``) unless ``--steps``
+    is given or the budget sets its own sizes (``smoke``).
+    """
+    from dataclasses import replace
+
+    from oneact_gym.benchmark import BUDGETS, PRESET_BENCH_STEPS
     from oneact_gym.tasks import task_names
 
     changes = {f: getattr(args, a) for a, f in _FIELDS.items() if getattr(args, a) is not None}
@@ -186,7 +194,22 @@ def run(args: argparse.Namespace) -> int:
         # another input than the budget's: its preset and image size follow the input
         changes.setdefault("preset", None)
         changes.setdefault("image_size", None)
-    cfg = replace(budget, **changes)
+    if (
+        changes.get("preset", budget.preset) != budget.preset
+        and budget.steps == (PRESET_BENCH_STEPS[str(budget.preset)])
+    ):
+        changes.setdefault("steps", None)
+    return replace(budget, **changes)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run or resume the grid, print the Markdown tables and a one-line summary."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from oneact_gym.benchmark import all_variants, run_benchmark
+
+    cfg = bench_config(args)
     if args.list_variants:
         for name, (mode, params) in all_variants(cfg.cutoffs).items():
             print(f"{name}: mode={mode} {params}")
