@@ -9,6 +9,8 @@ values it picks are not tuned on the reported episodes. Prints one table: succes
 
     python benchmarks/consensus_tuning.py --suite-out runs/bench_execution \\
         --models push/d100_s0,pick_and_place/d100_s0 --m 3,5 --tol 0.005,0.01,0.02
+    python benchmarks/consensus_tuning.py ... --m 5 --tol 0.1 --align 0,5,10 \\
+        --conditions clean,latency:2,latency:5 --no-chunk-m
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--models", required=True, help="<task>/<d..._s...>, comma separated")
     ap.add_argument("--m", default="3,5", help="n_action_steps values")
     ap.add_argument("--tol", default="0.005,0.01,0.02", help="tol values [m]")
+    ap.add_argument("--align", default="0", help="align values [control steps] (0: off)")
+    ap.add_argument("--no-chunk-m", action="store_true", help="leave chunk_m out of the table")
     ap.add_argument("--conditions", default=",".join(CONDITIONS), help="name:size, comma sep.")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--eval-seed", type=int, default=300000)
@@ -53,10 +57,14 @@ def main(argv: list[str] | None = None) -> None:
     conds = [(c.split(":")[0], float(c.split(":")[1]) if ":" in c else 0.0)
              for c in args.conditions.split(",")]  # fmt: skip
     rules: list[tuple[str, str, dict]] = [("none", "none", {})]
+    aligns = [int(v) for v in _floats(args.align)]
     for m in ms:
-        rules.append((f"chunk_m m={m}", "chunk_m", {"n_action_steps": m}))
-        rules += [(f"consensus m={m} tol={t:g}", "consensus", {"n_action_steps": m, "tol": t})
-                  for t in tols]  # fmt: skip
+        if not args.no_chunk_m:
+            rules.append((f"chunk_m m={m}", "chunk_m", {"n_action_steps": m}))
+        for t in tols:
+            for a in aligns:
+                name = f"consensus m={m} tol={t:g}" + (f" align={a}" if a else "")
+                rules.append((name, "consensus", {"n_action_steps": m, "tol": t, "align": a}))
     wins: dict[tuple[str, str], list[int]] = {}
     t0 = time.perf_counter()
     for model in args.models.split(","):

@@ -19,30 +19,40 @@ from test_temporal_ensemble_wrapper import (
 
 
 # ---------------------------------------------------------------------- the reference
-def consensus_reference(chunks, starts, m, tol, horizon=None):
-    """The rule for one stream, the slow way: a list of ``(s, chunk)``, emptied at each start.
+def consensus_reference(chunks, starts, m, tol, horizon=None, align=0):
+    """The rule for one stream, the slow way: a list of ``(s, o, chunk)``, emptied at each start.
 
     ``chunks[t]`` is the chunk the policy would return at global step ``t`` (read only when the
     stream queries); ``starts[t]`` marks the first step of an episode.
     """
+    from oneact_gym.wrappers.consensus import ALIGN_SLACK
+
     H = chunks.shape[1]
-    stored: list[tuple[int, np.ndarray]] = []
-    out, n_used, queried = [], [], []
+    stored: list[tuple[int, int, np.ndarray]] = []
+    out, n_used, queried, shifts = [], [], [], []
     t = 0  # the stream's step since its episode start
     for g, chunk in enumerate(chunks):
         if starts[g]:
             stored, t = [], 0
         if t % m == 0:
-            stored.append((t, chunk))
+            o = 0
+            if align and stored:
+                s_p, o_p, c_p = stored[-1]
+                r = c_p[t - s_p + o_p]
+                dist = [np.linalg.norm(chunk[k] - r) for k in range(min(align, H - m - 1) + 1)]
+                o = next(k for k, d in enumerate(dist) if d <= min(dist) + ALIGN_SLACK)
+            stored.append((t, o, chunk))
             queried.append(g)
-        cands = [c[t - s] for s, c in stored if s <= t <= s + H - 1]
-        if horizon is not None:
-            cands = cands[-horizon:]
+            shifts.append(o)
+        newest_k = stored if horizon is None else stored[-horizon:]
+        cands = [c[t - s + o] for s, o, c in newest_k if t - s + o <= H - 1]
         newest = cands[-1]
         used = [a for a in cands if np.linalg.norm(a[:3] - newest[:3]) <= tol]
         out.append(np.mean(used, axis=0))
         n_used.append(len(used))
         t += 1
+    if align:
+        return np.array(out), n_used, queried, shifts
     return np.array(out), n_used, queried
 
 
@@ -90,6 +100,61 @@ def test_consensus_matches_the_reference_on_random_streams(m, tol, horizon):
         some_dropped |= any(n < c for n, c in zip(ref_n, cover, strict=True))
     if m < H and tol < 0.1:
         assert some_dropped  # the streams exercise the tolerance, not only the plain mean
+
+
+@pytest.mark.parametrize("m", [1, 3, 5])
+@pytest.mark.parametrize("align", [2, 6, 50])
+@pytest.mark.parametrize("horizon", [None, 2])
+def test_aligned_consensus_matches_the_reference_on_random_streams(m, align, horizon):
+    rng = np.random.default_rng(10 * m + align + (horizon or 0))
+    H, A, E, T = 12, 4, 3, 80
+    chunks = random_streams(rng, T, E, H, A, jitter=0.005)
+    starts = rng.random((T, E)) < 0.05
+    starts[0] = True
+    ens = ConsensusEnsembler(H, A, E, n_action_steps=m, tol=0.03, horizon=horizon, align=align)
+    assert ens.align == min(align, H - m - 1)
+    got, n_used, asked = run_rule(ens, chunks, starts)
+    all_shifts = []
+    for e in range(E):
+        ref, ref_n, queried, shifts = consensus_reference(
+            chunks[:, e], starts[:, e], m, 0.03, horizon, align=align
+        )
+        np.testing.assert_allclose(got[:, e], ref, rtol=1e-12, atol=1e-12)
+        assert n_used[:, e].tolist() == ref_n
+        assert np.flatnonzero(asked[:, e]).tolist() == queried
+        all_shifts += shifts
+    assert max(all_shifts) > 0  # the streams exercise the shift, not only o = 0
+
+
+def _delayed_loop(m, d, align, steps=60, H=25, v=0.01):
+    """A closed loop: the 'policy' plans at speed ``v`` [m/step] on from the action executed
+    ``d + 1`` steps ago (what an observation ``d`` steps old shows); returns the actions."""
+    ens = ConsensusEnsembler(H, 3, 1, n_action_steps=m, tol=0.1, align=align)
+    executed: list[np.ndarray] = []
+    for t in range(steps):
+        chunks = None
+        if ens.needs_chunk()[0]:
+            seen = executed[t - d - 1] if t - d - 1 >= 0 else np.zeros(3)
+            chunks = (seen + v * np.arange(1, H + 1)[:, None] * np.array([1.0, 0, 0]))[None]
+        executed.append(ens.update(chunks)[0])
+    return np.array(executed), ens
+
+
+@pytest.mark.parametrize("d", [2, 5])
+def test_align_makes_up_an_observation_delay_and_changes_nothing_without_one(d):
+    # no delay: the shift stays 0 and the rule is the unaligned one, action for action
+    a0, _ = _delayed_loop(5, 0, align=0)
+    a1, ens = _delayed_loop(5, 0, align=10)
+    np.testing.assert_allclose(a1, a0, atol=1e-12)
+    assert ens._off.max() == 0
+    # a delay of d steps: without align each new chunk restarts from the stale view and the arm
+    # falls behind the plan's speed; with align the shift finds d and the arm keeps its speed
+    slow, _ = _delayed_loop(5, d, align=0)
+    fast, ens = _delayed_loop(5, d, align=10)
+    speed_slow = np.diff(slow[20:, 0]).mean()
+    np.testing.assert_allclose(np.diff(fast[20:, 0]), 0.01, atol=1e-9)
+    assert speed_slow < 0.01 * 0.9
+    assert set(ens._off.ravel().tolist()) == {d}
 
 
 def test_consensus_matches_the_reference_with_chunk_size_not_a_multiple_of_m():
@@ -216,6 +281,8 @@ def test_the_gripper_dim_is_averaged_but_not_compared():
         ({"tol": True}, TypeError, "tol must be a number"),
         ({"horizon": 0}, ValueError, "horizon must be an int >= 1"),
         ({"horizon": 1.0}, ValueError, "horizon must be an int >= 1"),
+        ({"align": -1}, ValueError, "align must be an int >= 0"),
+        ({"align": 2.0}, ValueError, "align must be an int >= 0"),
     ],
 )
 def test_bad_parameters_raise_with_the_message(params, error, match):

@@ -11,19 +11,27 @@ The rule
 --------
 Parameters: ``n_action_steps`` ``m`` (int >= 1, default 5, at most the chunk size ``H``), ``tol``
 (metres, > 0, default 0.1), ``horizon`` (chunks kept; default ``None`` = ``ceil(H / m)``, i.e.
-every stored chunk that still covers the step; a larger value is the same as ``None``).
+every stored chunk that still covers the step; a larger value is the same as ``None``),
+``align`` (control steps, int >= 0, default 0 = off: the largest start shift searched in step 2).
 
 1. Each stream queries a chunk every ``m`` control steps, at its episode's steps ``0, m, 2m, ...``,
    on that step's observation; the chunk ``c_s`` queried at step ``s`` holds the actions for
-   steps ``s .. s + H - 1``.
-2. At step ``t`` the candidates are ``c_s[t - s]`` for the stored chunks that cover ``t``
-   (``s <= t <= s + H - 1``), at most the ``horizon`` newest. The newest candidate
-   ``n = c_newest[t - s_newest]`` is always used. An older candidate ``a_i`` is used only if its
-   position part (the first 3 action dims: x, y, z in metres) is within ``tol`` of ``n``'s:
-   ``|a_i[:3] - n[:3]|_2 <= tol``.
-3. The executed action is the uniform mean of the used candidates over *all* action dims
+   steps ``s .. s + H - 1``, from its entry ``o_s`` on (its start shift, step 2).
+2. Start shift: ``o_s = 0`` without ``align`` and for the first chunk of an episode. Else, with
+   ``r = c_p[s - p + o_p]`` the entry the previous chunk ``c_p`` would execute at step ``s``,
+   ``o_s`` is the smallest ``o`` in ``0 .. min(align, H - m - 1)`` whose distance
+   ``|c_s[o] - r|_2`` (all action dims) is within :data:`ALIGN_SLACK` of the smallest such
+   distance. A chunk computed from an observation ``d`` steps old continues the previous plan
+   from its entry ``d`` on, so ``o_s`` estimates the delay and skips the entries of the steps
+   already past (LeRobot's asynchronous client drops actions whose time has passed by their
+   timestamps; an observation here carries none, so the shift is read off the actions).
+3. At step ``t`` the candidates are ``c_s[t - s + o_s]`` for the stored chunks that cover ``t``
+   (``t - s + o_s <= H - 1``), at most the ``horizon`` newest. The newest candidate ``n`` is
+   always used. An older candidate ``a_i`` is used only if its position part (the first 3
+   action dims: x, y, z in metres) is within ``tol`` of ``n``'s: ``|a_i[:3] - n[:3]|_2 <= tol``.
+4. The executed action is the uniform mean of the used candidates over *all* action dims
    (the gripper width included).
-4. Every stream starts over at its episode reset: the chunks of the previous episode are dropped.
+5. Every stream starts over at its episode reset: the chunks of the previous episode are dropped.
 
 ``tol = inf`` (or any tol above the spread of the chunks) gives the uniform mean of all covering
 chunks; a tiny ``tol`` gives ``chunk_m`` with the same ``m`` (the newest chunk only). The
@@ -49,10 +57,14 @@ from typing import Any
 import numpy as np
 from oneact_gym.wrappers.stream_rule import _check_int, _StreamRule
 
-__all__ = ["POSITION_DIMS", "ConsensusConfig", "ConsensusEnsembler"]
+__all__ = ["ALIGN_SLACK", "POSITION_DIMS", "ConsensusConfig", "ConsensusEnsembler"]
 
 POSITION_DIMS: int = 3
 """The leading action dims compared against ``tol`` (x, y, z of the end-effector target, m)."""
+
+ALIGN_SLACK: float = 1e-3
+"""Distance (action units, metres) within which a smaller start shift beats the closest one
+(rule step 2): where the plan stands still, e.g. while the gripper closes, no shift is made up."""
 
 
 @dataclass(frozen=True)
@@ -65,12 +77,15 @@ class ConsensusConfig:
             ``math.inf`` uses every covering chunk.
         horizon: at most this many of the newest covering chunks are candidates (int >= 1;
             ``None``: ``ceil(H / m)``, every chunk that still covers the step).
+        align: largest start shift ``o`` (control steps, int >= 0) searched when a chunk
+            arrives (rule step 2); 0: off, every chunk starts at its entry 0.
         action_scale, action_offset: accepted for a uniform wrapper interface; unused.
     """
 
     n_action_steps: int = 5
     tol: float = 0.1
     horizon: int | None = None
+    align: int = 0
     action_scale: Any = None
     action_offset: Any = None
 
@@ -82,6 +97,7 @@ class ConsensusConfig:
         if math.isnan(float(tol)) or float(tol) <= 0.0:
             raise ValueError(f"tol must be > 0 (metres); got {tol!r}")
         _check_int("horizon", self.horizon, 1, allow_none=True)
+        _check_int("align", self.align, 0)
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
@@ -125,6 +141,8 @@ class ConsensusEnsembler(_StreamRule):
         hz = self.config.horizon
         self.horizon: int = covering if hz is None else min(int(hz), covering)
         self._buf = np.zeros((E, self.horizon, H, A))  # ring of the last `horizon` chunks
+        self._off = np.zeros((E, self.horizon), dtype=np.intp)  # each slot's start shift o_s
+        self.align: int = min(int(self.config.align), max(H - self.n_action_steps - 1, 0))
         self._step = np.zeros(E, dtype=np.intp)  # the stream's step about to be executed
         self._d_cover = np.zeros(E, dtype=np.intp)
         self._rows = np.arange(E)[:, None]
@@ -132,6 +150,22 @@ class ConsensusEnsembler(_StreamRule):
 
     def _clear(self, idx: np.ndarray) -> None:
         self._step[idx] = 0  # _queries (reset by the base) is the ring's fill count
+        self._off[idx] = 0
+
+    def _shifts(self, rows: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Rule step 2: the start shift of the new chunks ``x[rows]`` (0 for a first chunk)."""
+        shifts = np.zeros(len(rows), dtype=np.intp)
+        prev = self._queries[rows] > 0
+        if self.align == 0 or not prev.any():
+            return shifts
+        r_rows = rows[prev]
+        slot = (self._queries[r_rows] - 1) % self.horizon
+        entry = self.n_action_steps + self._off[r_rows, slot]  # the previous chunk's entry at t
+        ref = self._buf[r_rows, slot, entry]  # (R, A)
+        dist = np.linalg.norm(x[r_rows, : self.align + 1] - ref[:, None], axis=-1)  # (R, o)
+        ok = dist <= dist.min(1, keepdims=True) + ALIGN_SLACK
+        shifts[prev] = ok.argmax(1)  # the smallest shift within the slack of the closest
+        return shifts
 
     def needs_chunk(self) -> np.ndarray:
         """``(n_envs,)`` bool: the streams that query at this step (every ``m`` steps of their
@@ -154,13 +188,18 @@ class ConsensusEnsembler(_StreamRule):
                 )
             x = self._check_chunks(chunks)
             rows = np.flatnonzero(need)
-            self._buf[rows, self._queries[rows] % self.horizon] = x[rows]
+            shifts = self._shifts(rows, x)
+            slot = self._queries[rows] % self.horizon
+            self._buf[rows, slot] = x[rows]
+            self._off[rows, slot] = shifts
             self._queries[rows] += 1
         m, H = self.n_action_steps, self.chunk_size
         q = self._queries[:, None] - 1 - self._ages  # episode query number of each candidate
-        j = (self._step % m)[:, None] + m * self._ages  # its entry for this step, t - s
+        slots = q % self.horizon
+        # its entry for this step, t - s + o_s
+        j = (self._step % m)[:, None] + m * self._ages + self._off[self._rows, slots]
         covers = (q >= 0) & (j < H)
-        cands = self._buf[self._rows, q % self.horizon, np.minimum(j, H - 1)]  # (E, K, A)
+        cands = self._buf[self._rows, slots, np.minimum(j, H - 1)]  # (E, K, A)
         pos = cands[..., :POSITION_DIMS]
         dist = np.linalg.norm(pos - pos[:, :1], axis=-1)
         used = covers & (dist <= self.tol)
@@ -185,5 +224,5 @@ class ConsensusEnsembler(_StreamRule):
         return (
             f"ConsensusEnsembler(chunk_size={self.chunk_size}, action_dim={self.action_dim}, "
             f"n_envs={self.n_envs}, n_action_steps={self.n_action_steps}, tol={self.tol}, "
-            f"horizon={self.horizon})"
+            f"horizon={self.horizon}, align={self.align})"
         )
