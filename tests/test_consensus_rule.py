@@ -201,14 +201,14 @@ def test_tiny_tol_is_chunk_m(m):
         return actions, w.n_policy_calls
 
     a_chunk, calls_chunk = run("chunk_m", n_action_steps=m)
-    a_cons, calls_cons = run("consensus", n_action_steps=m, tol=1e-12)
+    a_cons, calls_cons = run("consensus", n_action_steps=m, tol=1e-12, align=0)
     np.testing.assert_array_equal(a_cons, a_chunk)
     assert calls_cons == calls_chunk
 
 
 # ---------------------------------------------------------------------- the wrapper
 def test_wrapper_runs_consensus_with_its_preset_and_queries_like_chunk_m():
-    assert EXECUTION_MODES["consensus"] == {"n_action_steps": 5, "tol": 0.1}
+    assert EXECUTION_MODES["consensus"] == {"n_action_steps": 5, "tol": 0.1, "align": 10}
     assert RULE_CLASSES["consensus"] is ConsensusEnsembler
     H = 10
 
@@ -236,7 +236,8 @@ def test_wrapper_runs_consensus_with_its_preset_and_queries_like_chunk_m():
     assert isinstance(w.ensembler, ConsensusEnsembler) and "consensus" in repr(w)
     # the scripted chunker re-plans from where the arm is (cm away from the old plan): with a
     # 20 cm tolerance the older chunk agrees and both are averaged on steps 5-9, 10-14, ...
-    _, used = run(tol=0.2)
+    # (without the start shift, which shortens what an older chunk still covers)
+    _, used = run(tol=0.2, align=0)
     assert used == [1] * 5 + [2] * 18
 
 

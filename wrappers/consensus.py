@@ -34,9 +34,9 @@ every stored chunk that still covers the step; a larger value is the same as ``N
 5. Every stream starts over at its episode reset: the chunks of the previous episode are dropped.
 
 ``tol = inf`` (or any tol above the spread of the chunks) gives the uniform mean of all covering
-chunks; a tiny ``tol`` gives ``chunk_m`` with the same ``m`` (the newest chunk only). The
-policy is queried only every ``m`` steps (:meth:`ConsensusEnsembler.needs_chunk`), so the cost
-in policy calls is ``chunk_m``'s: ``ceil(steps / m)`` per episode.
+chunks; a tiny ``tol`` with ``align = 0`` gives ``chunk_m`` with the same ``m`` (the newest chunk
+only). The policy is queried only every ``m`` steps (:meth:`ConsensusEnsembler.needs_chunk`), so
+the cost in policy calls is ``chunk_m``'s: ``ceil(steps / m)`` per episode.
 
 Why: plain chunking that re-queries every ``m`` steps (``chunk_m``) keeps commitment. Averaging
 the overlapping predictions that agree with the newest one averages out observation noise, while

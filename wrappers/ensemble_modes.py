@@ -102,8 +102,11 @@ EXECUTION_MODES: dict[str, dict[str, Any]] = {
     # Ours (issue #14): chunk_m's m = 5, averaging the overlapping chunks whose position is
     # within tol = 10 cm of the newest chunk's (rule: wrappers/consensus.py). m and tol were
     # chosen on scenes the suite does not report on (benchmarks/consensus_tuning.py,
-    # docs/results.md): tol 1 / 2 / 5 / 10 cm / inf gave 71.9 / 71.2 / 75.4 / 75.5 / 75.6 %
-    "consensus": {"n_action_steps": 5, "tol": 0.1},
+    # docs/results.md): tol 1 / 2 / 5 / 10 cm / inf gave 71.9 / 71.2 / 75.4 / 75.5 / 75.6 %.
+    # align = 10: each new chunk starts where it continues the previous plan (up to 10 steps
+    # late), which undoes an observation delay: latency 5 steps 73 % without it, 91 with
+    # align 5 or 10 (none: 91), clean and noise unchanged (same tuning scenes)
+    "consensus": {"n_action_steps": 5, "tol": 0.1, "align": 10},
 }
 """The field's other execution rules (not ensembler presets), and our ``consensus``:
 ``TemporalEnsembleWrapper`` runs them by name; ``bid`` (sampled chunks) is
