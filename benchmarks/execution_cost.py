@@ -123,7 +123,7 @@ def main(argv=None) -> int:
     bid = results["bid"]
     n = rule_table()["bid"][1]["n_samples"]
     print(
-        f"\nbid: {bid[0]:.0f} sampling calls per step ({n} chunks per env each, strong and "
+        f"\nbid: {bid[0]:.2f} sampling calls per step ({n} chunks per env each, strong and "
         f"weak): {1e3 * bid[1]:.2f} ms of sampling per step, {bid[3] / base[3]:.1f}x the "
         "total of plain chunking."
     )
