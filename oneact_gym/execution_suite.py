@@ -43,6 +43,7 @@ __all__ = [
     "condition_name",
     "rule_table",
     "run_execution_suite",
+    "scoreboard",
 ]
 
 RULES: tuple[str, ...] = (
@@ -323,7 +324,27 @@ def markdown_report(cells: _Cells, suite: ExecutionSuite, wall_time_s: float) ->
                            f"{100 * c.ci95[1]:.0f}]{mark}")  # fmt: skip
             lines.append(f"| {rule} | " + " | ".join(row) + " |")
         lines += ["", *_winners(cells, by_row, task, d, conds, suite.rules), ""]
+    lines += ["## Every rule against `none`", "", *scoreboard(list(by_row.values())), ""]
     return "\n".join(lines)
+
+
+def scoreboard(table: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Per rule, over every (task, demos, condition) cell of ``table`` (rows as :func:`rows`
+    writes them, or read back from ``execution_results.csv``): how often it is ahead of / behind
+    ``none`` (paired, p < 0.05), and behind in the clean setting. Markdown lines."""
+    counts: dict[str, list[int]] = {}
+    for r in table:
+        if r["rule"] == "none":
+            continue
+        c = counts.setdefault(str(r["rule"]), [0, 0, 0, 0])
+        c[0] += 1
+        c[1] += r["verdict_vs_none"] == "ahead"
+        c[2] += r["verdict_vs_none"] == "behind"
+        c[3] += r["verdict_vs_none"] == "behind" and r["perturbation"] == "clean"
+    out = ["| rule | cells | ahead of none | behind none | behind none, clean |",
+           "|---|---|---|---|---|"]  # fmt: skip
+    out += [f"| {rule} | {n} | {a} | {b} | {bc} |" for rule, (n, a, b, bc) in counts.items()]
+    return out
 
 
 def _winners(cells: _Cells, by_row: Mapping, task: str, d: int,

@@ -274,6 +274,33 @@ def test_execution_rows_pair_each_rule_with_none():
     assert float(by["cogact"]["p_vs_none"]) == pytest.approx(mcnemar_exact(10, 0), rel=1e-3)
 
 
+def test_execution_scoreboard_counts_each_rules_verdicts_and_the_report_shows_it():
+    from oneact_gym.bench_cells import aggregate
+    from oneact_gym.execution_suite import ExecutionSuite, markdown_report, rows, scoreboard
+
+    def cell(rule, wins):
+        return aggregate("push", 3, rule, rule, {0: _flags(wins, list(range(10)))}, None)
+
+    lose, win = [False] * 10, [True] * 10
+    cells = {}
+    for pert, size, none_wins, a_wins, b_wins in [
+        ("clean", 0.0, win, win, lose),  # a ties, b behind (clean)
+        ("latency", 2, lose, win, lose),  # a ahead, b ties
+        ("latency", 5, win, lose, win),  # a behind (not clean), b ties
+    ]:
+        for rule, wins in (("none", none_wins), ("cogact", a_wins), ("async", b_wins)):
+            cells[("push", 3, pert, size, rule)] = cell(rule, wins)
+    board = scoreboard(rows(cells))
+    assert board[2:] == ["| cogact | 3 | 1 | 1 | 0 |", "| async | 3 | 0 | 1 | 1 |"]
+    # the same from the CSV's strings
+    as_csv = [{k: str(v) for k, v in r.items()} for r in rows(cells)]
+    assert scoreboard(as_csv) == board
+    suite = ExecutionSuite(bench=TINY, rules=("none", "cogact", "async"),
+                           perturbations=("clean", "latency"))  # fmt: skip
+    report = markdown_report(cells, suite, 1.0)
+    assert "## Every rule against `none`" in report and board[2] in report
+
+
 def test_execution_suite_end_to_end_resumes(tmp_path):
     from oneact_gym.execution_suite import ExecutionSuite, run_execution_suite
 
