@@ -146,7 +146,7 @@ def test_align_makes_up_an_observation_delay_and_changes_nothing_without_one(d):
     a0, _ = _delayed_loop(5, 0, align=0)
     a1, ens = _delayed_loop(5, 0, align=10)
     np.testing.assert_allclose(a1, a0, atol=1e-12)
-    assert ens._off.max() == 0
+    assert ens._off.max() == 0 and ens.diagnostics["start_shift"].tolist() == [0]
     # a delay of d steps: without align each new chunk restarts from the stale view and the arm
     # falls behind the plan's speed; with align the shift finds d and the arm keeps its speed
     slow, _ = _delayed_loop(5, d, align=0)
@@ -155,6 +155,7 @@ def test_align_makes_up_an_observation_delay_and_changes_nothing_without_one(d):
     np.testing.assert_allclose(np.diff(fast[20:, 0]), 0.01, atol=1e-9)
     assert speed_slow < 0.01 * 0.9
     assert set(ens._off.ravel().tolist()) == {d}
+    assert ens.diagnostics["start_shift"].tolist() == [d]
 
 
 def test_consensus_matches_the_reference_with_chunk_size_not_a_multiple_of_m():

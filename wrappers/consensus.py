@@ -215,9 +215,12 @@ class ConsensusEnsembler(_StreamRule):
     @property
     def diagnostics(self) -> dict[str, np.ndarray]:
         """The base's diagnostics (``n_candidates``: candidates used at the last step) plus
-        ``n_covering``: the candidates that covered it (used or dropped)."""
+        ``n_covering``: the candidates that covered it (used or dropped), and ``start_shift``:
+        the newest chunk's start shift ``o`` (control steps; the delay ``align`` measured)."""
         d = super().diagnostics
         d["n_covering"] = self._d_cover.copy()
+        newest = (np.maximum(self._queries, 1) - 1) % self.horizon
+        d["start_shift"] = self._off[np.arange(self.n_envs), newest]
         return d
 
     def __repr__(self) -> str:
