@@ -51,9 +51,7 @@ def consensus_reference(chunks, starts, m, tol, horizon=None, align=0):
         out.append(np.mean(used, axis=0))
         n_used.append(len(used))
         t += 1
-    if align:
-        return np.array(out), n_used, queried, shifts
-    return np.array(out), n_used, queried
+    return np.array(out), n_used, queried, shifts
 
 
 def random_streams(rng, T, E, H, A, jitter):
@@ -92,7 +90,7 @@ def test_consensus_matches_the_reference_on_random_streams(m, tol, horizon):
     got, n_used, asked = run_rule(ens, chunks, starts)
     some_dropped = False
     for e in range(E):
-        ref, ref_n, queried = consensus_reference(chunks[:, e], starts[:, e], m, tol, horizon)
+        ref, ref_n, queried, _ = consensus_reference(chunks[:, e], starts[:, e], m, tol, horizon)
         np.testing.assert_allclose(got[:, e], ref, rtol=1e-12, atol=1e-12)
         assert n_used[:, e].tolist() == ref_n
         assert np.flatnonzero(asked[:, e]).tolist() == queried
@@ -167,7 +165,7 @@ def test_consensus_matches_the_reference_with_chunk_size_not_a_multiple_of_m():
     ens = ConsensusEnsembler(H, A, E, n_action_steps=m, tol=0.04)
     got, _, _ = run_rule(ens, chunks, starts)
     for e in range(E):
-        ref, _, _ = consensus_reference(chunks[:, e], starts[:, e], m, 0.04)
+        ref, *_ = consensus_reference(chunks[:, e], starts[:, e], m, 0.04)
         np.testing.assert_allclose(got[:, e], ref, atol=1e-12)
     assert ens.horizon == 3
 

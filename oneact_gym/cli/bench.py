@@ -196,7 +196,7 @@ def bench_config(args: argparse.Namespace) -> BenchConfig:
         changes.setdefault("image_size", None)
     if (
         changes.get("preset", budget.preset) != budget.preset
-        and budget.steps == (PRESET_BENCH_STEPS[str(budget.preset)])
+        and budget.steps == PRESET_BENCH_STEPS[str(budget.preset)]
     ):
         changes.setdefault("steps", None)
     return replace(budget, **changes)
