@@ -259,3 +259,27 @@ def test_gpu_script_smoke_runs_on_cpu(tmp_path):
         "adaptive+reset",
     }
     assert (tmp_path / "gpu" / "speed.json").is_file()
+
+
+_SIDE_BY_SIDE = Path(__file__).resolve().parents[1] / "benchmarks" / "pixels_vs_state.py"
+_CSV_HEAD = "task,n_demos,variant,mode,n_seeds,n_episodes,success_rate,ci95_lo,ci95_hi\n"
+
+
+def test_pixels_vs_state_table_joins_the_shared_cells(tmp_path):
+    pix, state = tmp_path / "pix.csv", tmp_path / "state.csv"
+    pix.write_text(
+        _CSV_HEAD
+        + "push,100,plain_chunking,none,2,100,0.7500,0.6600,0.8200\n"
+        + "stack,100,plain_chunking,none,1,50,0.4000,0.2800,0.5400\n"
+    )
+    state.write_text(_CSV_HEAD + "push,100,plain_chunking,none,2,100,0.9700,0.9200,0.9900\n")
+    cmd = [sys.executable, str(_SIDE_BY_SIDE), "--pixels", str(pix), "--state", str(state)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    rows = [line for line in r.stdout.splitlines() if line.startswith("| push")]
+    assert rows == [
+        "| push | 100 | plain_chunking | 75 [66-82] (2 seeds) | 97 [92-99] (2 seeds) | -22 |"
+    ]
+    assert "stack" not in r.stdout  # only in one file
+    r = subprocess.run(cmd[:3] + [str(tmp_path / "none.csv")], capture_output=True, text=True)
+    assert r.returncode != 0 and "no such file" in r.stderr
