@@ -140,6 +140,31 @@ def test_random_shift_is_seeded_bounded_and_zero_is_identity():
         assert len(hits) == 1
 
 
+def _gather_shift(images, pad):
+    """random_shift as first written (edge pad, one advanced-indexing gather): the reference."""
+    n, _, h, w = images.shape
+    padded = torch.nn.functional.pad(images, (pad, pad, pad, pad), mode="replicate")
+    offsets = torch.randint(0, 2 * pad + 1, (n, 2))
+    rows = offsets[:, :1] + torch.arange(h)[None]
+    cols = offsets[:, 1:] + torch.arange(w)[None]
+    batch = torch.arange(n)[:, None, None]
+    return padded.permute(0, 2, 3, 1)[batch, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_random_shift_matches_the_gather_reference_on_bytes_and_floats(channels_last):
+    raw = torch.randint(0, 256, (5, 3, 12, 10), dtype=torch.uint8)
+    if channels_last:
+        raw = raw.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2)
+    torch.manual_seed(7)
+    ref = _gather_shift(raw.float(), 3)
+    torch.manual_seed(7)
+    on_bytes = random_shift(raw, 3)
+    assert on_bytes.dtype == torch.uint8 and torch.equal(on_bytes.float(), ref)
+    torch.manual_seed(7)
+    assert torch.equal(random_shift(raw.float() / 255.0, 3), ref / 255.0)
+
+
 def test_shift_only_in_training_and_learn_save_load_round_trip(pixel_ds, tmp_path):
     kw = {**TINY, "n_keypoints": 4, "random_shift": 2, "lr_backbone": 1e-3}
     p = ActionChunkPolicy.from_dataset(pixel_ds, preset="cpu-pixels", device="cpu", seed=1, **kw)

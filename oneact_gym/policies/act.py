@@ -349,13 +349,14 @@ class ACTModel(nn.Module):
     def _prep_image(self, img: Tensor) -> Tensor:
         """(B, h, w, 3) uint8 or (B, 3, h, w) float in [0, 1] -> ImageNet-normalised float in
         channels-last memory (oneDNN's preferred layout: ~15 % faster convolutions on CPU)."""
-        if img.dtype == torch.uint8:
-            x = img.float().permute(0, 3, 1, 2).div(255.0)  # NCHW view of NHWC memory
-        else:
-            x = img.float()
-        x = (x - self.img_mean) / self.img_std
+        raw = img.dtype == torch.uint8
+        x = img.permute(0, 3, 1, 2) if raw else img  # uint8: NCHW view of NHWC memory
         if self.training and self.config.random_shift:
+            # before the conversion: the shift only copies pixels, so shifting the uint8 bytes
+            # gives the same floats as shifting the normalised images, for a quarter of the bytes
             x = random_shift(x, self.config.random_shift)
+        x = x.float().div(255.0) if raw else x.float()
+        x = (x - self.img_mean) / self.img_std
         return x.contiguous(memory_format=torch.channels_last)
 
     def _features(self, index: int, x: Tensor) -> Tensor:
