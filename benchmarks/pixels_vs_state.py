@@ -49,9 +49,11 @@ def table(pixels: dict, state: dict, variants: Sequence[str] | None = None) -> l
         "| pixels - state [points] |",
         "|---|---|---|---|---|---|",
     ]
-    keys = sorted(k for k in pixels if k in state and (variants is None or k[2] in variants))
     order = {v: i for i, v in enumerate(variants or ())}
-    keys.sort(key=lambda k: (k[0], k[1], order.get(k[2], len(order)), k[2]))
+    keys = sorted(
+        (k for k in pixels if k in state and (variants is None or k[2] in variants)),
+        key=lambda k: (k[0], k[1], order.get(k[2], len(order)), k[2]),
+    )
     for key in keys:
         p, s = pixels[key], state[key]
         diff = 100 * (float(p["success_rate"]) - float(s["success_rate"]))
