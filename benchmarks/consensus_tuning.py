@@ -48,8 +48,8 @@ def main(argv: list[str] | None = None) -> None:
 
     from oneact_gym.envs.controller import EVAL_K_POS
     from oneact_gym.evaluation import evaluate_success
+    from oneact_gym.experiments.stages import EvalEnvs
     from oneact_gym.policies import ActionChunkPolicy
-    from oneact_gym.stages import EvalEnvs
 
     torch.set_num_threads(1)
     ms = [int(v) for v in _floats(args.m)]

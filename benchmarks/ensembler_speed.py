@@ -23,8 +23,9 @@ import time
 import tracemalloc
 
 import numpy as np
-from oneact_gym.wrappers.ensemble_modes import ENSEMBLE_MODES
-from oneact_gym.wrappers.ensembler import TemporalEnsembler
+
+from oneact_gym.execution.ensembler import TemporalEnsembler
+from oneact_gym.execution.presets import ENSEMBLE_MODES
 
 ACTION_DIM = 4
 

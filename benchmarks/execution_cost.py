@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from oneact_gym.execution_suite import RULES, rule_table
+from oneact_gym.experiments.bench.execution_suite import RULES, rule_table
 
 
 class _Timed:
@@ -76,7 +76,7 @@ def _policies(model: str | None):
 
 
 def _run(rule, strong, weak, obs, steps, n_envs):
-    from oneact_gym.execution_suite import _executor
+    from oneact_gym.experiments.bench.execution_suite import _executor
 
     mode, params = rule_table()[rule]
     s, w = _Timed(strong), _Timed(weak)

@@ -18,7 +18,7 @@ import numpy as np
 from oneact_gym.wrappers import DemoAugmentationEnv
 
 import oneact_gym  # noqa: F401 - registers the envs
-from oneact_gym.demonstration import bundled_demo
+from oneact_gym.demo.value import bundled_demo
 
 BINS_M = (0.0, 0.13, 0.18, 0.22, 0.27, 1.0)
 

@@ -24,7 +24,7 @@ import torch
 from oneact_gym.wrappers import TemporalEnsembleWrapper
 
 import oneact_gym  # noqa: F401  (registers the envs)
-from oneact_gym.benchmark import BUDGETS, all_variants
+from oneact_gym.experiments.bench.grid import BUDGETS, all_variants
 from oneact_gym.policies import ActionChunkPolicy
 from oneact_gym.tasks import TASKS, task_names
 

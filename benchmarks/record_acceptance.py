@@ -19,7 +19,7 @@ import numpy as np
 from oneact_gym.wrappers import DemoAugmentationEnv
 
 import oneact_gym
-from oneact_gym.data import attempt_seed
+from oneact_gym.augment import attempt_seed
 from oneact_gym.envs import ENV_IDS
 from oneact_gym.teleop.events import EventsDevice
 from oneact_gym.teleop.scripted import keyboard_events

@@ -6,10 +6,13 @@ new code into two folders, then
     python benchmarks/same_outputs.py OLD_ROOT NEW_ROOT
 
 compares every dataset folder (a folder with ``meta.json`` and ``episode_*.hdf5``) and every
-policy folder (``policy.json`` + ``weights.pt``) found under OLD_ROOT with the same relative path
+policy folder (``policy.json`` + ``weights.pt``), every cached evaluation (a JSON file with
+``key`` and ``result``) and every ``results.csv`` found under OLD_ROOT with the same relative path
 under NEW_ROOT. Episode arrays must be equal bit for bit, and their attributes equal except
-those that name the code version; weights must be equal bit for bit (``torch.equal``). Prints
-one table row per compared item and exits 1 on any difference.
+those that name the code version; weights must be equal bit for bit (``torch.equal``); a cached
+evaluation must have the same cache key and the same result except its wall time; a
+``results.csv`` the same rows except columns that hold times. Prints one table row per compared
+item and exits 1 on any difference. ``benchmarks/same_outputs.sh produce`` writes such a folder.
 """
 
 from __future__ import annotations
@@ -76,6 +79,38 @@ def compare_policy(old: Path, new: Path) -> list[str]:
     return [f"tensor {k} differs" for k in wa if not torch.equal(wa[k], wb[k])]
 
 
+def _no_times(value: object) -> object:
+    if isinstance(value, dict):
+        return {k: _no_times(v) for k, v in value.items() if "wall_time" not in k}
+    return value
+
+
+def compare_cached(old: Path, new: Path) -> list[str]:
+    """Differences between two cached evaluations (key, settings, result less its wall time)."""
+    import json
+
+    if not new.is_file():
+        return ["missing in the new outputs"]
+    a, b = json.loads(old.read_text()), json.loads(new.read_text())
+    if a.get("key") != b.get("key"):
+        return [f"cache key {a.get('key')} vs {b.get('key')}"]
+    return [] if _no_times(a) == _no_times(b) else ["result differs"]
+
+
+def compare_csv(old: Path, new: Path) -> list[str]:
+    """Differences between two ``results.csv`` (columns holding times left out)."""
+    import csv
+
+    if not new.is_file():
+        return ["missing in the new outputs"]
+
+    def rows(p: Path) -> list[dict[str, str]]:
+        with open(p, newline="") as fh:
+            return [{k: v for k, v in r.items() if "time" not in k} for r in csv.DictReader(fh)]
+
+    return [] if rows(old) == rows(new) else ["rows differ"]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("old", type=Path, help="outputs of the reference code")
@@ -92,6 +127,25 @@ def main(argv: list[str] | None = None) -> int:
         rel = rec.parent.relative_to(args.old)
         probs = compare_policy(rec.parent, args.new / rel)
         rows.append((f"policy {rel}", "weights.pt", "identical" if not probs else probs[0]))
+        failed |= bool(probs)
+    for path in sorted(args.old.rglob("*.json")):
+        try:
+            import json
+
+            record = json.loads(path.read_text())
+        except ValueError:
+            continue
+        if not (isinstance(record, dict) and "key" in record and "result" in record):
+            continue
+        rel = path.relative_to(args.old)
+        probs = compare_cached(path, args.new / rel)
+        verdict = "identical" if not probs else probs[0]
+        rows.append((f"cached evaluation {rel}", "key + result", verdict))
+        failed |= bool(probs)
+    for path in sorted(args.old.rglob("results.csv")):
+        rel = path.relative_to(args.old)
+        probs = compare_csv(path, args.new / rel)
+        rows.append((f"table {rel}", "rows", "identical" if not probs else probs[0]))
         failed |= bool(probs)
     if not rows:
         print(f"nothing to compare under {args.old}", file=sys.stderr)

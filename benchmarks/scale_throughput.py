@@ -35,7 +35,7 @@ VARIANTS = ("plain_chunking", "baseline_fixed_k", "reset_and_adaptive_k_beta_1")
 
 def _augment(out: Path, demos: int, workers: int) -> float:
     """Wall seconds of one augmentation of ``demos`` push demos into a fresh ``out``."""
-    from oneact_gym.stages import _augmenter
+    from oneact_gym.experiments.stages import _augmenter
 
     shutil.rmtree(out, ignore_errors=True)
     aug = _augmenter("push", None, "state", 96)
@@ -57,7 +57,7 @@ def _same_files(a: Path, b: Path) -> bool:
 
 
 def _grid_config(args: argparse.Namespace, seeds: tuple[int, ...]) -> object:
-    from oneact_gym.benchmark import BUDGETS
+    from oneact_gym.experiments.bench.grid import BUDGETS
 
     return replace(
         BUDGETS["smoke"],
@@ -108,7 +108,7 @@ def _per_seed_rows(folder: Path) -> set[tuple[str, ...]]:
 
 
 def _ray_overheads(ray: object, env_spec: object) -> dict[str, float]:
-    from oneact_gym.parallel.ray_replays import _ReplayActor
+    from oneact_gym.augment.ray_replays import _ReplayActor
 
     @ray.remote(num_cpus=1)
     def noop(i: int) -> int:
@@ -141,10 +141,10 @@ def main() -> None:
     import ray
     import torch
 
-    from oneact_gym.benchmark import run_benchmark
+    from oneact_gym.experiments.bench.grid import run_benchmark
+    from oneact_gym.experiments.bench.ray_bench import fill_grid
+    from oneact_gym.experiments.stages import _augmenter
     from oneact_gym.parallel.backend import use_backend
-    from oneact_gym.parallel.ray_bench import fill_grid
-    from oneact_gym.stages import _augmenter
 
     torch.set_num_threads(1)
     load_before = Path("/proc/loadavg").read_text().split()[:3]

@@ -139,7 +139,7 @@ def register() -> TaskSpec:
 
 def record_demo(env: gym.Env, seed: int = 0):
     """One demonstration through ``DemoRecorder``: reach, grasp, carry, release."""
-    from oneact_gym.recording import DemoRecorder
+    from oneact_gym.demo.recording import DemoRecorder
 
     rec = DemoRecorder(env, source="examples/custom_env.py straight-line operator")
     rec.start(

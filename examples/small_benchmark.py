@@ -12,8 +12,8 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from oneact_gym.benchmark import BUDGETS, run_benchmark
-from oneact_gym.pipeline import set_torch_threads
+from oneact_gym.experiments.bench.grid import BUDGETS, run_benchmark
+from oneact_gym.experiments.run import set_torch_threads
 
 
 def main(argv: list[str] | None = None) -> int:

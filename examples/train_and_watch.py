@@ -13,9 +13,9 @@ from oneact_gym.wrappers import TemporalEnsembleWrapper
 
 import oneact_gym  # noqa: F401  (registers the OneAct envs)
 from oneact_gym.evaluation import evaluate_success
-from oneact_gym.pipeline import set_torch_threads
+from oneact_gym.experiments.run import set_torch_threads
+from oneact_gym.experiments.stages import ensure_dataset
 from oneact_gym.policies import ActionChunkPolicy
-from oneact_gym.stages import ensure_dataset
 from oneact_gym.tasks import EVAL_SEED, TASKS
 
 

@@ -9,19 +9,20 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from oneact_gym import _moved
 from oneact_gym._lazy import lazy_exports
 from oneact_gym._version import __version__
 from oneact_gym.tasks import register_envs
 
 #: public name -> module that defines it
 _WHERE: dict[str, str] = {
-    "Demonstration": "oneact_gym.demonstration",
-    "bundled_demo": "oneact_gym.demonstration",
+    "Demonstration": "oneact_gym.demo.value",
+    "bundled_demo": "oneact_gym.demo.value",
     "DemoAugmentationEnv": "oneact_gym.wrappers",
     "TemporalEnsembleWrapper": "oneact_gym.wrappers",
-    "TemporalEnsembler": "oneact_gym.wrappers",
+    "TemporalEnsembler": "oneact_gym.execution.ensembler",
     "ActionChunkPolicy": "oneact_gym.policies",
-    "evaluate_success": "oneact_gym.evaluation",
+    "evaluate_success": "oneact_gym.evaluation.rollouts",
     "FrankaEnv": "oneact_gym.envs.franka",
     "TaskSpec": "oneact_gym.tasks",
     "register_task": "oneact_gym.tasks",
@@ -44,15 +45,17 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
-    from oneact_gym.demonstration import Demonstration, bundled_demo
+    from oneact_gym.demo.value import Demonstration, bundled_demo
     from oneact_gym.envs.franka import FrankaEnv
     from oneact_gym.envs.protocol import check_task_env
     from oneact_gym.evaluation import evaluate_success
+    from oneact_gym.execution.ensembler import TemporalEnsembler
     from oneact_gym.policies import ActionChunkPolicy
     from oneact_gym.tasks import TaskSpec, register_task
-    from oneact_gym.wrappers import DemoAugmentationEnv, TemporalEnsembler, TemporalEnsembleWrapper
+    from oneact_gym.wrappers import DemoAugmentationEnv, TemporalEnsembleWrapper
 
 
 __getattr__, __dir__ = lazy_exports(__name__, _WHERE, __all__)
 
+_moved.install()  # the import paths of earlier releases, with a DeprecationWarning
 register_envs()

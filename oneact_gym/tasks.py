@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 EVAL_SEED = 200_000
-"""First evaluation scene seed of ``run``, ``bench`` and :func:`~oneact_gym.evaluation.
+"""First evaluation scene seed of ``run``, ``bench`` and :func:`~oneact_gym.evaluation.rollouts.
 evaluate_success` callers: episode ``i`` of an evaluation resets with ``EVAL_SEED + i``.
 Augmentation scenes use 32-bit seeds hashed from (seed, attempt), so an evaluation scene is a
 training scene with probability ~1e-8 per pair. The ``cpu`` grid in ``docs/results.md`` and the
@@ -61,7 +61,8 @@ class TaskSpec:
         env_kwargs: keyword arguments the registered env id passes to ``entry_point``.
         description: one line for ``--help`` and docs.
         push_segments: anchor bodies whose incoming segment is a push: the warp turns it rigidly
-            and stretches it only along its direction (:func:`oneact_gym.warp.push_warp_points`)
+            and stretches it only along its direction
+            (:func:`oneact_gym.augment.warp.push_warp_points`)
             instead of the paper's uniform scale, so the hand's contact offset behind the block
             and its heights keep their recorded size (``()``: the paper's warp everywhere).
         train_steps_scale: the preset's default training steps are multiplied by this for the

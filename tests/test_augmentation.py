@@ -19,13 +19,10 @@ import pytest
 from oneact_gym.wrappers import DemoAugmentationEnv
 
 import oneact_gym
+from oneact_gym.augment import ReplayPool, ReplayWorkerError, attempt_seed, check_dataset_matches
 from oneact_gym.data import (
     CHECKSUM_ATTR,
     DatasetError,
-    ReplayPool,
-    ReplayWorkerError,
-    attempt_seed,
-    check_dataset_matches,
     read_episode,
     read_meta,
     validate_dataset,

@@ -10,7 +10,8 @@ from dataclasses import replace
 
 import pytest
 
-from oneact_gym.benchmark import (
+from oneact_gym.evaluation import EvalResult, mcnemar_exact
+from oneact_gym.experiments.bench.grid import (
     BUDGETS,
     aggregate,
     all_variants,
@@ -21,7 +22,6 @@ from oneact_gym.benchmark import (
     run_benchmark,
     write_reports,
 )
-from oneact_gym.evaluation import EvalResult, mcnemar_exact
 
 TINY = replace(
     BUDGETS["smoke"],
@@ -194,7 +194,7 @@ def test_bench_config_fields_are_validated_by_name(field_, value):
 
 
 def test_bench_tasks_come_from_the_registry():
-    from oneact_gym.benchmark import BenchConfig
+    from oneact_gym.experiments.bench.grid import BenchConfig
     from oneact_gym.tasks import EVAL_SEED, task_names
 
     # the default grid is the paper's Table 1 tasks; every other registered task can be named
@@ -210,7 +210,7 @@ def test_imitation_export_and_bc_baseline(tmp_path, request):
     push_dataset = request.getfixturevalue("push_dataset")
     from imitation.data import serialize
 
-    from oneact_gym.baselines import BCPolicy, evaluate_bc_cached, to_trajectories
+    from oneact_gym.experiments.baselines import BCPolicy, evaluate_bc_cached, to_trajectories
 
     trajs = to_trajectories(push_dataset, 3)
     assert len(trajs) == 3
@@ -229,7 +229,7 @@ def test_bc_without_imitation_gives_install_hint():
     try:
         import imitation  # noqa: F401
     except ImportError:
-        from oneact_gym.baselines import require_imitation
+        from oneact_gym.experiments.baselines import require_imitation
 
         with pytest.raises(ImportError, match=r"oneact-gym\[imitation\]"):
             require_imitation()
@@ -240,7 +240,7 @@ def test_bc_without_imitation_gives_install_hint():
 # ---------------------------------------------------------------------- execution suite
 def test_execution_suite_names_match_the_cli_and_the_issue():
     from oneact_gym.cli.bench import PERTURBATION_CHOICES, RULE_CHOICES
-    from oneact_gym.execution_suite import PERTURBATION_SIZES, RULES, rule_table
+    from oneact_gym.experiments.bench.execution_suite import PERTURBATION_SIZES, RULES, rule_table
 
     assert RULES == RULE_CHOICES
     assert RULES == ("none", "chunk_m", "fixed", "adaptive", "adaptive+reset", "cogact",
@@ -251,7 +251,7 @@ def test_execution_suite_names_match_the_cli_and_the_issue():
 
 
 def test_execution_suite_validates_rules_and_perturbations():
-    from oneact_gym.execution_suite import ExecutionSuite
+    from oneact_gym.experiments.bench.execution_suite import ExecutionSuite
 
     with pytest.raises(ValueError, match="rules must be among"):
         ExecutionSuite(bench=TINY, rules=("median",))
@@ -262,8 +262,8 @@ def test_execution_suite_validates_rules_and_perturbations():
 
 
 def test_execution_rows_pair_each_rule_with_none():
-    from oneact_gym.bench_cells import aggregate
-    from oneact_gym.execution_suite import rows
+    from oneact_gym.experiments.bench.cells import aggregate
+    from oneact_gym.experiments.bench.execution_suite import rows
 
     none = aggregate("push", 3, "none", "none", {0: _flags([False] * 10, list(range(10)))}, None)
     good = aggregate("push", 3, "cogact", "cogact", {0: _flags([True] * 10, list(range(10)))}, None)
@@ -275,8 +275,13 @@ def test_execution_rows_pair_each_rule_with_none():
 
 
 def test_execution_scoreboard_counts_each_rules_verdicts_and_the_report_shows_it():
-    from oneact_gym.bench_cells import aggregate
-    from oneact_gym.execution_suite import ExecutionSuite, markdown_report, rows, scoreboard
+    from oneact_gym.experiments.bench.cells import aggregate
+    from oneact_gym.experiments.bench.execution_suite import (
+        ExecutionSuite,
+        markdown_report,
+        rows,
+        scoreboard,
+    )
 
     def cell(rule, wins):
         return aggregate("push", 3, rule, rule, {0: _flags(wins, list(range(10)))}, None)
@@ -302,7 +307,7 @@ def test_execution_scoreboard_counts_each_rules_verdicts_and_the_report_shows_it
 
 
 def test_execution_suite_end_to_end_resumes(tmp_path):
-    from oneact_gym.execution_suite import ExecutionSuite, run_execution_suite
+    from oneact_gym.experiments.bench.execution_suite import ExecutionSuite, run_execution_suite
 
     suite = ExecutionSuite(bench=TINY, rules=("none", "async", "bid"),
                            perturbations=("clean", "displace"))  # fmt: skip

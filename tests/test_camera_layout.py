@@ -11,7 +11,7 @@ import pytest
 from oneact_gym.wrappers import DemoAugmentationEnv
 
 import oneact_gym
-from oneact_gym.data.generation import DatasetError, check_dataset_matches
+from oneact_gym.augment.generation import DatasetError, check_dataset_matches
 from oneact_gym.envs import ENV_IDS
 from oneact_gym.envs._quiet import pybullet as p
 from oneact_gym.envs.cameras import CAMERAS, GOAL_COLORS, camera_layout

@@ -97,7 +97,7 @@ def test_bad_demo_file_is_one_line_without_traceback(tmp_path):
         "--out",
         str(tmp_path / "o2"),
         "--demo",
-        "oneact_gym/demos/push.json",
+        "oneact_gym/demo/bundled/push.json",
     )
     assert r.returncode == 2 and "task" in r.stderr
 
@@ -204,8 +204,8 @@ def test_every_option_has_help_text_and_its_default_is_shown():
 
 
 def test_choices_come_from_the_registry(monkeypatch):
-    from oneact_gym.benchmark import BUDGETS
     from oneact_gym.cli.bench import BUDGET_CHOICES
+    from oneact_gym.experiments.bench.grid import BUDGETS
     from oneact_gym.tasks import EVAL_SEED, TASKS
 
     assert BUDGET_CHOICES == tuple(BUDGETS)
@@ -341,7 +341,7 @@ def test_pretrained_weights_error_names_a_flag_run_and_train_accept(monkeypatch)
 
 
 def test_run_passes_set_overrides_to_the_pipeline(monkeypatch, tmp_path, capsys):
-    import oneact_gym.pipeline as pipeline
+    import oneact_gym.experiments.run as pipeline
 
     seen = {}
 
@@ -478,7 +478,7 @@ def test_debug_flag_shows_the_traceback(tmp_path):
 
 # ---------------------------------------------------------------------- bench, scripted demo
 def test_bench_summary_counts_in_the_singular(monkeypatch, tmp_path, capsys):
-    import oneact_gym.benchmark as benchmark
+    import oneact_gym.experiments.bench.grid as benchmark
 
     md = tmp_path / "results.md"
     md.write_text("| table |\n")
@@ -497,7 +497,7 @@ def test_scripted_demo_records_the_bundled_push_demo(tmp_path):
     out = tmp_path / "push.json"
     r = _cli("--task", "push", "--out", str(out), module="oneact_gym.cli.scripted_demo")
     assert r.returncode == 0, r.stderr
-    assert out.read_bytes() == Path("oneact_gym/demos/push.json").read_bytes()
+    assert out.read_bytes() == Path("oneact_gym/demo/bundled/push.json").read_bytes()
     r = _cli("--task", "push", "--out", str(tmp_path), module="oneact_gym.cli.scripted_demo")
     assert r.returncode == 2 and "is a folder" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1

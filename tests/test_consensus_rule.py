@@ -6,16 +6,18 @@ import math
 
 import numpy as np
 import pytest
-from oneact_gym.wrappers import ConsensusEnsembler, TemporalEnsembleWrapper
-from oneact_gym.wrappers.consensus import ConsensusConfig
-from oneact_gym.wrappers.ensemble_modes import EXECUTION_MODES
-from oneact_gym.wrappers.execution_rules import RULE_CLASSES
+from oneact_gym.wrappers import TemporalEnsembleWrapper
 from test_temporal_ensemble_wrapper import (
     ScriptedChunker,
     TinyReachEnv,
     run_vector_loop,
     same_step_vector_env,
 )
+
+from oneact_gym.execution import ConsensusEnsembler
+from oneact_gym.execution.consensus import ConsensusConfig
+from oneact_gym.execution.presets import EXECUTION_MODES
+from oneact_gym.execution.rules import RULE_CLASSES
 
 
 # ---------------------------------------------------------------------- the reference
@@ -25,7 +27,7 @@ def consensus_reference(chunks, starts, m, tol, horizon=None, align=0):
     ``chunks[t]`` is the chunk the policy would return at global step ``t`` (read only when the
     stream queries); ``starts[t]`` marks the first step of an episode.
     """
-    from oneact_gym.wrappers.consensus import ALIGN_SLACK
+    from oneact_gym.execution.consensus import ALIGN_SLACK
 
     H = chunks.shape[1]
     stored: list[tuple[int, int, np.ndarray]] = []

@@ -204,7 +204,7 @@ def test_default_preset_follows_cuda(monkeypatch):
     assert default_preset("state", cuda=True)[0] == "cpu"
     assert default_preset("pixels", cuda=True)[0] == "paper"
     assert default_preset("pixels", cuda=False)[0] == "cpu-pixels"
-    from oneact_gym.pipeline import RunConfig
+    from oneact_gym.experiments.run import RunConfig
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     cfg = RunConfig(obs="pixels")
@@ -221,7 +221,7 @@ def test_default_preset_follows_cuda(monkeypatch):
 def test_bench_picks_the_camera_preset_for_its_input(monkeypatch):
     from dataclasses import replace
 
-    from oneact_gym.benchmark import BUDGETS, BenchConfig
+    from oneact_gym.experiments.bench.grid import BUDGETS, BenchConfig
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     assert (BenchConfig().preset, BenchConfig().image_size) == ("cpu", 96)
@@ -243,7 +243,7 @@ def _bench_cfg(*argv: str):
 
 
 def test_bench_trains_a_camera_preset_with_its_own_steps(monkeypatch):
-    from oneact_gym.benchmark import BUDGETS, PRESET_BENCH_STEPS
+    from oneact_gym.experiments.bench.grid import BUDGETS, PRESET_BENCH_STEPS
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     state = _bench_cfg("--budget", "cpu")

@@ -109,7 +109,7 @@ def magnet_task():
 
 
 def _demo(env):
-    from oneact_gym.recording import DemoRecorder
+    from oneact_gym.demo.recording import DemoRecorder
 
     rec = DemoRecorder(env, source="test straight lines")
     rec.start(seed=0, options={"object": [-0.1, -0.05, 0.02], "target": [0.1, 0.08, 0.02]})
@@ -163,7 +163,7 @@ class _NoGoalDistances(MagnetCarryEnv):
 def test_an_env_missing_a_piece_is_refused_in_one_line(magnet_task):
     from oneact_gym.wrappers import DemoAugmentationEnv
 
-    from oneact_gym.demonstration import bundled_demo
+    from oneact_gym.demo.value import bundled_demo
 
     env = _NoGoalDistances()
     with pytest.raises(TaskEnvError) as caught:

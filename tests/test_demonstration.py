@@ -16,8 +16,8 @@ import pytest
 
 import oneact_gym
 from oneact_gym import tasks
-from oneact_gym.demo_files import fields_from_dict, one_act_play_fields
-from oneact_gym.demonstration import (
+from oneact_gym.demo.formats import fields_from_dict, one_act_play_fields
+from oneact_gym.demo.value import (
     FORMAT_NAME,
     FORMAT_VERSION,
     Anchor,
@@ -488,7 +488,7 @@ def test_file_format_readers_give_fields_and_never_import_the_value(tmp_path: Pa
         fields = one_act_play_fields(data, where="memory", file_name="p.json")
     assert Demonstration(**fields) == Demonstration.from_one_act_play_json(path)
     # the value imports its file formats, never the other way round (no import cycle)
-    code = "import sys, oneact_gym.demo_files; print('oneact_gym.demonstration' in sys.modules)"
+    code = "import sys, oneact_gym.demo.formats; print('oneact_gym.demo.value' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -502,7 +502,7 @@ def test_bundled_demo_unknown_name_lists_valid_ones():
 @pytest.fixture
 def demos_dir(tmp_path: Path, monkeypatch) -> Path:
     """Point bundled_demo at an empty folder instead of the installed oneact_gym/demos."""
-    import oneact_gym.demonstration as mod
+    import oneact_gym.demo.value as mod
 
     monkeypatch.setattr(mod.resources, "files", lambda package: tmp_path)
     return tmp_path
@@ -511,7 +511,7 @@ def demos_dir(tmp_path: Path, monkeypatch) -> Path:
 @pytest.mark.parametrize("name", ["push", "pick-and-place", "stack"])
 def test_bundled_demo_missing_file_is_named(demos_dir: Path, name: str):
     key = name.replace("-", "_")
-    with pytest.raises(FileNotFoundError, match=f"oneact_gym/demos/{key}.json"):
+    with pytest.raises(FileNotFoundError, match=f"oneact_gym/demo/bundled/{key}.json"):
         bundled_demo(name)
 
 
@@ -549,7 +549,7 @@ def test_bundled_demos_keep_their_content_hash(task: str, tmp_path: Path):
 @pytest.mark.parametrize("task", ["push", "stack"])
 def test_recorder_reproduces_the_bundled_demo(task: str):
     """The scripted operator through DemoRecorder records the shipped file, bit for bit."""
-    from oneact_gym.demos.scripted_operator import record_scripted_demo
+    from oneact_gym.teleop.scripted_operator import record_scripted_demo
 
     demo, success = record_scripted_demo(task)
     assert success
@@ -560,8 +560,8 @@ def test_recorder_reproduces_the_bundled_demo(task: str):
 def test_recorder_names_what_is_wrong():
     import gymnasium as gym
 
+    from oneact_gym.demo.recording import DemoRecorder
     from oneact_gym.envs.protocol import TaskEnvError
-    from oneact_gym.recording import DemoRecorder
 
     with pytest.raises(TaskEnvError, match="task_spec"):
         DemoRecorder(object())

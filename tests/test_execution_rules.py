@@ -12,13 +12,14 @@ from oneact_gym.wrappers.bidirectional import (
     ChunkSampler,
     bid_select,
 )
-from oneact_gym.wrappers.ensemble_modes import EXECUTION_MODES
-from oneact_gym.wrappers.execution_rules import (
+from oneact_gym.wrappers.temporal_ensemble import TemporalEnsembleWrapper
+
+from oneact_gym.execution.presets import EXECUTION_MODES
+from oneact_gym.execution.rules import (
     AGGREGATE_FUNCTIONS,
     AsyncChunkQueue,
     CogACTEnsembler,
 )
-from oneact_gym.wrappers.temporal_ensemble import TemporalEnsembleWrapper
 
 
 # ---------------------------------------------------------------------- references

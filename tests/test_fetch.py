@@ -110,7 +110,7 @@ def test_bundled_fetch_demos_replay_and_generate(tmp_path):
     from oneact_gym.wrappers import DemoAugmentationEnv
 
     from oneact_gym.data.episodes import read_meta
-    from oneact_gym.demonstration import bundled_demo
+    from oneact_gym.demo.value import bundled_demo
 
     for task in FETCH:
         demo = bundled_demo(task)
@@ -128,7 +128,7 @@ def test_bundled_fetch_demos_replay_and_generate(tmp_path):
 def test_fetch_cameras_record_both_views(tmp_path):
     from oneact_gym.wrappers import DemoAugmentationEnv
 
-    from oneact_gym.demonstration import bundled_demo
+    from oneact_gym.demo.value import bundled_demo
 
     env = _make("fetch_push", obs_mode="both", image_size=32, terminate_on_success=False)
     aug = DemoAugmentationEnv(env, bundled_demo("fetch_push"))
@@ -144,7 +144,7 @@ def test_train_ensemble_evaluate_with_video_on_fetch(tmp_path):
     from act_helpers import TINY
     from oneact_gym.wrappers import DemoAugmentationEnv, TemporalEnsembleWrapper
 
-    from oneact_gym.demonstration import bundled_demo
+    from oneact_gym.demo.value import bundled_demo
     from oneact_gym.evaluation import evaluate_success
     from oneact_gym.policies.action_chunk_policy import ActionChunkPolicy
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from oneact_gym.pipeline import RunConfig, parse_modes, run_pipeline, summary_line
+from oneact_gym.experiments.run import RunConfig, parse_modes, run_pipeline, summary_line
 from oneact_gym.tasks import EVAL_SEED
 
 TINY = dict(
@@ -164,7 +164,7 @@ def test_mismatching_out_is_refused_before_any_work(tiny_run, change, named):
 
 def test_rerun_repairs_a_truncated_episode(tiny_run, tmp_path):
     from oneact_gym.data import read_episode, validate_dataset
-    from oneact_gym.stages import ensure_dataset
+    from oneact_gym.experiments.stages import ensure_dataset
 
     out, _ = tiny_run
     data = tmp_path / "data"
@@ -215,7 +215,7 @@ def test_config_checks_the_demo_file_and_cuda(tmp_path):
 
 # ---------------------------------------------------------------------- the one evaluation path
 def test_cache_key_keeps_the_bench_cells_key():
-    from oneact_gym.stages import eval_cache_key, settings_hash
+    from oneact_gym.experiments.stages import eval_cache_key, settings_hash
 
     args = dict(weights="abc", mode="adaptive+reset", params={"beta": 1.0, "cutoff": 2.0},
                 episodes=50, eval_seed=200_000, env_kwargs={"obs_mode": "state", "k_pos": 20.0},
@@ -229,7 +229,7 @@ def test_cache_key_keeps_the_bench_cells_key():
 
 
 def test_evaluate_variants_returns_results_and_caches_each(tmp_path):
-    from oneact_gym.stages import EvalEnvs, evaluate_variants
+    from oneact_gym.experiments.stages import EvalEnvs, evaluate_variants
 
     variants = {"plain": ("none", {}), "fixed+slow": ("fixed", {"k": 0.02})}
     frozen = json.dumps(variants)

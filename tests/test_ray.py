@@ -108,10 +108,10 @@ def test_bench_ray_equals_local(tmp_path, ray_address, local_bench):
 
 @needs_ray
 def test_evaluation_sharded_over_ray_equals_local(tmp_path, ray_address, local_bench):
-    from oneact_gym.benchmark import BUDGETS
+    from oneact_gym.experiments.bench.grid import BUDGETS
+    from oneact_gym.experiments.stages import EvalEnvs, evaluate_variants, weights_key
     from oneact_gym.parallel.backend import use_backend
     from oneact_gym.policies import ActionChunkPolicy
-    from oneact_gym.stages import EvalEnvs, evaluate_variants, weights_key
 
     model = local_bench / "models" / "push" / "d3_s1"
     policy = ActionChunkPolicy.load(model, device="cpu")

@@ -22,7 +22,7 @@ from xvfb_helpers import xvfb_display
 
 import oneact_gym  # noqa: F401 - registers the envs
 from oneact_gym.cli import main
-from oneact_gym.demonstration import Demonstration
+from oneact_gym.demo.value import Demonstration
 from oneact_gym.envs import ENV_IDS
 from oneact_gym.teleop.devices import KeyboardDevice, parse_device
 from oneact_gym.teleop.events import DeviceEvent, EventLog, EventsDevice, read_events
@@ -204,7 +204,7 @@ def test_stream_without_finish_is_a_one_line_error(tmp_path, capsys):
 
 
 def test_recorder_api_refuses_missing_and_out_of_order_anchors():
-    from oneact_gym.recording import DemoRecorder
+    from oneact_gym.demo.recording import DemoRecorder
 
     env, _ = _scene("stack")
     rec = DemoRecorder(env)

@@ -2,7 +2,7 @@
 
 The headless tests drive `record --device events:FILE` with the stream of a careful operator
 (:func:`_operator_events`: straight moves at the session's speeds, as a space mouse gives them;
-the push is the bundled demo's motion, oneact_gym/demos/scripted_operator.py). The window tests
+the push is the bundled demo's motion, oneact_gym/teleop/scripted_operator.py). The window tests
 open MuJoCo's viewer under Xvfb: the physics with and without it, and real key presses sent to
 it with xdotool.
 """
@@ -23,7 +23,7 @@ from xvfb_helpers import xvfb_display
 
 import oneact_gym  # noqa: F401 - registers the envs
 from oneact_gym.cli import main
-from oneact_gym.demonstration import Demonstration
+from oneact_gym.demo.value import Demonstration
 from oneact_gym.envs import ENV_IDS
 from oneact_gym.teleop.events import DeviceEvent, EventLog, read_events
 from oneact_gym.teleop.session import DEFAULT_SPEED_INDEX, SPEEDS_M_S, Hand, workspace_of

@@ -81,7 +81,7 @@ def test_a_user_task_is_one_registration():
 
 
 def test_default_training_steps_scale_per_task():
-    from oneact_gym.pipeline import RunConfig
+    from oneact_gym.experiments.run import RunConfig
 
     assert get_task("fetch_push").default_train_steps(2000) == 4000
     assert get_task("push").default_train_steps(2000) == 2000

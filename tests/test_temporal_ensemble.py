@@ -18,14 +18,16 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from oneact_gym.wrappers import ENSEMBLE_MODES, TemporalEnsembler
-from oneact_gym.wrappers.ensemble_modes import (
+
+from oneact_gym.execution import TemporalEnsembler
+from oneact_gym.execution.ensembler import default_reset_steps, ensemble_weights
+from oneact_gym.execution.presets import (
+    ENSEMBLE_MODES,
     ENSEMBLE_VARIANTS,
     PAPER_VARIANTS,
     TABLE1_KEYS,
     mode_params,
 )
-from oneact_gym.wrappers.ensembler import default_reset_steps, ensemble_weights
 
 # --------------------------------------------------------------------------- references
 
@@ -562,7 +564,10 @@ def test_presets_and_paper_variants():
 
 def test_old_import_paths_give_the_same_objects():
     """Code written against the one-module layout (benchmark.py, user scripts) keeps working."""
-    from oneact_gym.wrappers import ensemble_modes, ensembler, temporal_ensemble
+    from oneact_gym.wrappers import temporal_ensemble
+
+    from oneact_gym.execution import ensembler
+    from oneact_gym.execution import presets as ensemble_modes
 
     for name in ensemble_modes.__all__:
         assert getattr(temporal_ensemble, name) is getattr(ensemble_modes, name), name
@@ -576,7 +581,8 @@ def test_the_rule_modules_import_only_numpy_and_the_standard_library():
     import ast
     from pathlib import Path
 
-    from oneact_gym.wrappers import ensemble_modes, ensembler
+    from oneact_gym.execution import ensembler
+    from oneact_gym.execution import presets as ensemble_modes
 
     allowed = {"__future__", "math", "collections", "dataclasses", "typing", "numpy"}
     for module in (ensembler, ensemble_modes):
@@ -586,4 +592,4 @@ def test_the_rule_modules_import_only_numpy_and_the_standard_library():
         roots = {name.split(".")[0] for name in imported} - {"oneact_gym"}
         assert roots <= allowed, (module.__name__, roots - allowed)
         ours = {name for name in imported if name.startswith("oneact_gym")}
-        assert ours <= {"oneact_gym.wrappers.ensemble_modes"}, (module.__name__, ours)
+        assert ours <= {"oneact_gym.execution.registry"}, (module.__name__, ours)

@@ -7,9 +7,10 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from oneact_gym.wrappers import TemporalEnsembler, TemporalEnsembleWrapper
+from oneact_gym.wrappers import TemporalEnsembleWrapper
 
 from oneact_gym.envs.spaces import observation_space
+from oneact_gym.execution import TemporalEnsembler
 
 H = 8
 

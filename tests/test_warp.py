@@ -11,8 +11,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from oneact_gym import tasks
-from oneact_gym.demonstration import Anchor, Demonstration
-from oneact_gym.warp import (
+from oneact_gym.augment.warp import (
     GRIPPER_OPEN_M,
     apply_transform,
     resample_plan,
@@ -21,6 +20,7 @@ from oneact_gym.warp import (
     warp_demo,
     warp_matrix,
 )
+from oneact_gym.demo.value import Anchor, Demonstration
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -425,7 +425,7 @@ def test_push_warp_keeps_contact_offset_and_heights():
     """A push warped onto a shorter and a longer push: the hand still ends the recorded contact
     offset behind the new goal, and its heights over the table keep their size (the paper's
     uniform scale would shrink / grow both)."""
-    from oneact_gym.warp import push_reach, push_warp_points
+    from oneact_gym.augment.warp import push_reach, push_warp_points
 
     rec_s, rec_g = np.array([0.0, 0.0, 0.4]), np.array([0.25, 0.0, 0.4])
     contact = 0.055
@@ -461,7 +461,7 @@ def test_push_warp_keeps_contact_offset_and_heights():
 
 
 def test_fetch_push_uses_the_push_warp_and_replays_itself():
-    from oneact_gym.demonstration import bundled_demo
+    from oneact_gym.demo.value import bundled_demo
 
     assert tasks.get_task("fetch_push").push_segments == ("target",)
     assert tasks.get_task("fetch_pick_and_place").push_segments == ()

@@ -1,8 +1,10 @@
 """``DemoAugmentationEnv``: one demonstration in, many successful replayed demonstrations out.
 
 On every ``reset`` the wrapped task env samples a scene (its own seeded sampling), the
-demonstration is warped piecewise onto the live bodies (:func:`oneact_gym.warp.warp_demo`) and
-resampled to the replay length (:func:`oneact_gym.warp.resample_plan`). The plan is exposed in
+demonstration is warped piecewise onto the live bodies (:func:`oneact_gym.augment.warp.warp_demo`)
+and
+resampled to the replay length (:func:`oneact_gym.augment.warp.resample_plan`). The plan is exposed
+in
 ``info["plan"]`` and, step by step, as ``info["expert_action"]`` / :meth:`expert_action`, so the
 wrapper doubles as a scripted expert for other tools.
 
@@ -11,7 +13,7 @@ controller, records each step's observation and the commanded absolute target (t
 label, "as if human-controlled") and accepts the episode only if it ends within the recording
 threshold (2 cm by default, stricter than the evaluation's 5 / 4 cm).
 :meth:`DemoAugmentationEnv.generate` hands those replays to the dataset-generation loop
-(:func:`oneact_gym.data.generation.generate_dataset`: attempt order, worker processes, resume,
+(:func:`oneact_gym.augment.generation.generate_dataset`: attempt order, worker processes, resume,
 crash-safe files).
 
 The wrapped env must implement :class:`oneact_gym.envs.protocol.TaskEnv` (checked at
@@ -30,16 +32,16 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils import RecordConstructorArgs
 
-from oneact_gym.data.episodes import DATASET_VERSION, Episode
-from oneact_gym.data.generation import (
+from oneact_gym.augment.generation import (
     AugmentationReport,
     attempt_seed,
     check_counts,
     generate_dataset,
 )
-from oneact_gym.demonstration import Demonstration
+from oneact_gym.augment.warp import DEFAULT_SMOOTHING_M, resample_plan, warp_demo
+from oneact_gym.data.episodes import DATASET_VERSION, Episode
+from oneact_gym.demo.value import Demonstration
 from oneact_gym.envs.protocol import check_task_env
-from oneact_gym.warp import DEFAULT_SMOOTHING_M, resample_plan, warp_demo
 
 __all__ = [
     "DEFAULT_RECORD_THRESHOLD_M",
@@ -251,7 +253,7 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
         accepted in attempt order, so the dataset is the same for any ``workers``. Each episode
         is written atomically as ``episode_<k>.hdf5``; rerunning the same call after a crash
         resumes after the last valid episode and tops the folder up to exactly ``n_success``.
-        The loop is :func:`oneact_gym.data.generation.generate_dataset`.
+        The loop is :func:`oneact_gym.augment.generation.generate_dataset`.
 
         Args:
             n_success: episodes the folder must hold at the end.
@@ -285,8 +287,8 @@ class DemoAugmentationEnv(gym.Wrapper, RecordConstructorArgs):
     def dataset_meta(self, seed: int) -> dict[str, Any]:
         """The ``meta.json`` of a dataset this wrapper generates with ``seed``.
 
-        Its :data:`~oneact_gym.data.generation.IDENTITY_KEYS` are what
-        :func:`~oneact_gym.data.generation.check_dataset_matches` compares with a folder.
+        Its :data:`~oneact_gym.augment.generation.IDENTITY_KEYS` are what
+        :func:`~oneact_gym.augment.generation.check_dataset_matches` compares with a folder.
         """
         from oneact_gym._version import __version__
 

@@ -1,15 +1,15 @@
 """Temporal ensembling around any chunking policy, with stable-baselines3's ``predict``.
 
-:class:`TemporalEnsembleWrapper` puts a :class:`~oneact_gym.wrappers.ensembler.TemporalEnsembler`
+:class:`TemporalEnsembleWrapper` puts a :class:`~oneact_gym.execution.ensembler.TemporalEnsembler`
 around any object with ``predict_chunk(observation) -> (n_envs, H, A)`` (or a plain callable) and
 exposes ``predict(observation, state, episode_start, deterministic)``, so SB3's
-``evaluate_policy`` and :func:`oneact_gym.evaluation.evaluate_success` run it. The rule itself is
-written out in :mod:`oneact_gym.wrappers.ensembler`, the presets are in
-:mod:`oneact_gym.wrappers.ensemble_modes`.
+``evaluate_policy`` and :func:`oneact_gym.evaluation.rollouts.evaluate_success` run it. The rule
+itself is
+written out in :mod:`oneact_gym.execution.ensembler`; which rule and parameters a ``mode``
+name means is the one registry, :mod:`oneact_gym.execution.registry`.
 
-The names of those two modules are re-exported here, so the import paths of earlier releases
-(``from oneact_gym.wrappers.temporal_ensemble import TemporalEnsembler, ENSEMBLE_VARIANTS``)
-keep working.
+The names of the ensembler and the presets are re-exported here, so the import paths of earlier
+releases (``from oneact_gym.wrappers.temporal_ensemble import TemporalEnsembler``) keep working.
 """
 
 from __future__ import annotations
@@ -19,7 +19,16 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from oneact_gym.wrappers.ensemble_modes import (
+
+from oneact_gym.envs.spaces import is_batched_observation
+from oneact_gym.execution.ensembler import (
+    DEFAULT_GROUPS,
+    EnsembleConfig,
+    TemporalEnsembler,
+    default_reset_steps,
+    ensemble_weights,
+)
+from oneact_gym.execution.presets import (
     ENSEMBLE_MODES,
     ENSEMBLE_VARIANTS,
     EXECUTION_MODES,
@@ -29,16 +38,7 @@ from oneact_gym.wrappers.ensemble_modes import (
     execution_params,
     mode_params,
 )
-from oneact_gym.wrappers.ensembler import (
-    DEFAULT_GROUPS,
-    EnsembleConfig,
-    TemporalEnsembler,
-    default_reset_steps,
-    ensemble_weights,
-)
-from oneact_gym.wrappers.execution_rules import RULE_CLASSES
-
-from oneact_gym.envs.spaces import is_batched_observation
+from oneact_gym.execution.registry import ModeError, get_mode
 
 __all__ = [
     "ACTION_STD_CLIP",
@@ -106,10 +106,12 @@ class TemporalEnsembleWrapper:
     Args:
         policy: an object with ``predict_chunk(observation) -> (n_envs, H, A)`` (numpy or torch;
             ``(H, A)`` for one unbatched observation), or a callable with that signature.
-        mode: a preset of :data:`ENSEMBLE_MODES` (``"none"``, ``"fixed"``, ``"adaptive"``,
-            ``"reset"``, ``"adaptive+reset"``) or a rule of :data:`EXECUTION_MODES`
-            (``"chunk_m"``, ``"cogact"``, ``"async"``, and ours, ``"consensus"``; see
-            :mod:`oneact_gym.wrappers.execution_rules`, :mod:`oneact_gym.wrappers.consensus`).
+        mode: a registered execution mode (:func:`oneact_gym.execution.registered_modes`):
+            the paper's ``"none"``, ``"fixed"``, ``"adaptive"``, ``"reset"``,
+            ``"adaptive+reset"``, the field's ``"chunk_m"``, ``"cogact"``, ``"async"``, ours,
+            ``"consensus"``, a Table 1 variant (``"only_adaptive_k_beta_0.5"``), or one you
+            registered (:func:`oneact_gym.execution.register_mode`). ``"bid"`` needs sampled
+            chunks and runs in :class:`~oneact_gym.wrappers.BidirectionalDecodingWrapper`.
         observation_space: optional gymnasium space of *one* observation, used to tell a single
             observation from a batch; defaults to ``policy.observation_space`` when present.
             For a Dict space with a 1-D ``state`` (every OneAct env) the test is
@@ -160,9 +162,20 @@ class TemporalEnsembleWrapper:
             )
         self.policy = policy
         self.mode = mode
-        self.params: dict[str, Any] = execution_params(mode, **params)
-        self._rule_cls: Any = RULE_CLASSES.get(mode, TemporalEnsembler)
+        spec = get_mode(mode)
+        self._rule_cls: Any = spec.rule_class()
+        if self._rule_cls is None:
+            raise ModeError(
+                f"mode {mode!r} runs in its own executor, {spec.executor}: build it with "
+                f"oneact_gym.execution.make_executor({mode!r}, policy, ...)"
+            )
+        self.params: dict[str, Any] = {**spec.params, **params}
         config_cls = getattr(self._rule_cls, "config_class", EnsembleConfig)
+        if config_cls is None:
+            raise TypeError(
+                f"rule {self._rule_cls.__name__} of mode {mode!r} sets no config_class (a "
+                "frozen dataclass of its parameters with a names() classmethod)"
+            )
         unknown = sorted(set(self.params) - set(config_cls.names()))
         if unknown:
             what = "ensembler" if config_cls is EnsembleConfig else mode

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from oneact_gym.wrappers.ensemble_modes import mode_params
-from oneact_gym.wrappers.ensembler import TemporalEnsembler, ensemble_weights
+
+from oneact_gym.execution.ensembler import TemporalEnsembler, ensemble_weights
+from oneact_gym.execution.presets import mode_params
 
 IMG = Path(__file__).resolve().parents[1] / "img"
 

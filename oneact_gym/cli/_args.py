@@ -30,6 +30,7 @@ __all__ = [
     "check_output_dir",
     "check_output_file",
     "comma_list",
+    "execution_modes",
     "device_name",
     "fraction",
     "nonnegative_float",
@@ -134,9 +135,10 @@ def task_name(text: str) -> str:
 
 def device_name(text: str) -> str:
     """``argparse`` type for ``--device``: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``, and a CUDA
-    device must exist here (checked by :func:`oneact_gym.stages.check_device`, which imports
+    device must exist here (checked by :func:`oneact_gym.experiments.stages.check_device`, which
+    imports
     torch only for a CUDA name)."""
-    from oneact_gym.stages import check_device
+    from oneact_gym.experiments.stages import check_device
 
     try:
         return check_device(text)
@@ -377,3 +379,15 @@ def steps_scale_note() -> str:
         f"x{t.train_steps_scale:g} for {t.name}" for t in TASKS.values() if t.train_steps_scale != 1
     ]
     return "; " + ", ".join(scaled) if scaled else ""
+
+
+def execution_modes(text: str) -> tuple[str, ...]:
+    """``argparse`` type of ``--modes`` / ``--rules`` / ``--variants``: names of the one
+    execution-mode registry (:func:`oneact_gym.execution.parse_modes`: comma-separated names,
+    group names such as ``ensembling``, or ``all``), checked with the registry's one message."""
+    from oneact_gym.execution.registry import ModeError, parse_modes
+
+    try:
+        return parse_modes(text)
+    except ModeError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
 
     import gymnasium as gym
 
-    from oneact_gym.demonstration import Demonstration, bundled_demo
+    from oneact_gym.demo.value import Demonstration, bundled_demo
     from oneact_gym.tasks import get_task
     from oneact_gym.wrappers import DemoAugmentationEnv
 

@@ -13,6 +13,7 @@ from oneact_gym.cli._args import (
     check_output_dir,
     comma_list,
     device_name,
+    execution_modes,
     nonnegative_int,
     positive_float,
     positive_int,
@@ -21,21 +22,18 @@ from oneact_gym.cli._args import (
 from oneact_gym.policies.config import PRESETS
 
 if TYPE_CHECKING:
-    from oneact_gym.benchmark import BenchConfig
+    from oneact_gym.experiments.bench.grid import BenchConfig
 
 __all__ = ["BUDGET_CHOICES", "SUITE_CHOICES", "add_arguments", "bench_config", "run"]
 
-#: the keys of ``oneact_gym.benchmark.BUDGETS``, written out because importing the benchmark
+#: the keys of ``oneact_gym.experiments.bench.grid.BUDGETS``, written out because importing the
+#: benchmark
 #: triples the start-up time of ``--help`` (a test keeps the two equal)
 BUDGET_CHOICES = ("smoke", "cpu", "paper")
 
 #: ``table1``: the paper's grid; ``execution``: execution rules x perturbations
-#: (oneact_gym.execution_suite), on the same models
+#: (oneact_gym.experiments.bench.execution_suite), on the same models
 SUITE_CHOICES = ("table1", "execution")
-#: written out for the same reason as BUDGET_CHOICES (a test keeps them equal to the suite's)
-RULE_CHOICES = (
-    "none", "chunk_m", "fixed", "adaptive", "adaptive+reset", "cogact", "async", "bid", "consensus"
-)  # fmt: skip
 PERTURBATION_CHOICES = ("clean", "displace", "obs_noise", "action_noise", "latency")
 
 # option -> BenchConfig field, for the options that override the budget's value as given
@@ -73,9 +71,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--rules",
-        type=comma_list(str, choices=lambda: RULE_CHOICES),
+        type=execution_modes,
         default=None,
-        help="--suite execution: rules (default: all), e.g. none,cogact,bid",
+        help="--suite execution: execution modes (default: the suite's nine), e.g. "
+        "none,cogact,bid, a group, or 'all'",
     )
     parser.add_argument(
         "--perturbations",
@@ -114,9 +113,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--variants",
-        type=comma_list(str),
+        type=str,
         default=None,
-        help="ensembling variant names (see --list-variants)",
+        help="execution modes and variants (any registered name, a group, the cutoff sweep's "
+        "names, or 'all'; see --list-variants)",
     )
     parser.add_argument(
         "--cutoffs",
@@ -183,7 +183,7 @@ def bench_config(args: argparse.Namespace) -> BenchConfig:
     """
     from dataclasses import replace
 
-    from oneact_gym.benchmark import BUDGETS, PRESET_BENCH_STEPS
+    from oneact_gym.experiments.bench.grid import BUDGETS, PRESET_BENCH_STEPS
     from oneact_gym.tasks import task_names
 
     changes = {f: getattr(args, a) for a, f in _FIELDS.items() if getattr(args, a) is not None}
@@ -207,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
     from pathlib import Path
 
-    from oneact_gym.benchmark import all_variants, run_benchmark
+    from oneact_gym.experiments.bench.grid import all_variants, run_benchmark
 
     cfg = bench_config(args)
     if args.list_variants:
@@ -220,11 +220,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--policy works with --suite table1 only")
     if args.no_grid and not args.policies:
         raise UserError("--no-grid needs at least one --policy NAME=DIR")
-    from oneact_gym.pipeline import set_torch_threads
+    from oneact_gym.policies.devices import set_torch_threads
 
     set_torch_threads(args.threads, cfg.device)
     if args.policies:
-        from oneact_gym.bench_policies import load_policies
+        from oneact_gym.experiments.bench.saved_policies import load_policies
 
         args.policies = load_policies(cfg, args.policies)  # a bad --policy fails before the grid
     if args.no_grid:
@@ -233,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
         if args.suite == "execution":
             return _run_execution(args, cfg, out)
         if ray_backend is not None:
-            from oneact_gym.parallel.ray_bench import fill_grid
+            from oneact_gym.experiments.bench.ray_bench import fill_grid
 
             # Ray replay actors augment; the dataset is the same for any number of them
             cfg = replace(cfg, workers=max(cfg.workers, ray_backend.cpus()))
@@ -265,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _policy_spec(text: str) -> tuple[str, str]:
     """``argparse`` type of ``--policy``: ``NAME=DIR``."""
-    from oneact_gym.bench_policies import parse_policy_spec
+    from oneact_gym.experiments.bench.saved_policies import parse_policy_spec
 
     try:
         return parse_policy_spec(text)
@@ -281,7 +281,11 @@ def _run_policies(
     from pathlib import Path
 
     from oneact_gym._io import atomic_write_text
-    from oneact_gym.bench_policies import policies_markdown, run_policies, write_policy_reports
+    from oneact_gym.experiments.bench.saved_policies import (
+        policies_markdown,
+        run_policies,
+        write_policy_reports,
+    )
 
     say = (lambda msg: None) if args.quiet else lambda msg: print(msg, flush=True)
     progress = not (args.no_progress or args.quiet)
@@ -305,7 +309,7 @@ def _run_execution(args: argparse.Namespace, cfg: object, out: object) -> int:
     """``--suite execution``: the rules x perturbations grid on the budget's models."""
     from pathlib import Path
 
-    from oneact_gym.execution_suite import ExecutionSuite, run_execution_suite
+    from oneact_gym.experiments.bench.execution_suite import ExecutionSuite, run_execution_suite
 
     kw = {}
     if args.rules is not None:

@@ -47,8 +47,8 @@ def run(args: argparse.Namespace) -> int:
     action = getattr(args, "action", None)
     if action not in ("show", "trim"):
         raise UserError("choose an action: oneact-gym demo show DEMO | demo trim DEMO --out FILE")
-    from oneact_gym.demo_tools import plot_demo, summary, trim_idle
-    from oneact_gym.demonstration import Demonstration
+    from oneact_gym.demo.tools import plot_demo, summary, trim_idle
+    from oneact_gym.demo.value import Demonstration
 
     check_input_file(args.demo, "DEMO", "demonstration file")
     demo = Demonstration.load(args.demo)

@@ -18,10 +18,12 @@ from oneact_gym.cli._args import (
     check_input_dir,
     check_output_dir,
     device_name,
+    execution_modes,
     nonnegative_int,
     positive_int,
     task_name,
 )
+from oneact_gym.policies.factory import load_chunk_policy
 from oneact_gym.tasks import EVAL_SEED, task_names
 
 __all__ = ["add_arguments", "load_chunk_policy", "run"]
@@ -36,9 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="folder for the cached results (JSON)")
     parser.add_argument(
         "--modes",
+        type=execution_modes,
         default="none,fixed,adaptive+reset",
-        help="comma-separated execution modes (none, fixed, adaptive, reset, adaptive+reset, "
-        "chunk_m, cogact, async) or 'all' (the five ensembling modes)",
+        help="comma-separated execution modes (any registered name, a group such as "
+        "ensembling, or 'all'; bid needs --weak-policy)",
     )
     parser.add_argument("--episodes", type=positive_int, default=50, help="episodes per mode")
     parser.add_argument("--envs", type=positive_int, default=4, help="envs stepped in lockstep")
@@ -53,52 +56,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:1 ...")
     parser.add_argument("--threads", type=positive_int, default=None, help="torch CPU threads")
-
-
-def load_chunk_policy(path: str, device: str) -> tuple[object, dict, str, str]:
-    """``(policy, env_kwargs, weights_key, kind)`` of a saved policy folder (ours or LeRobot's)."""
-    from oneact_gym.policies.lerobot_adapter import is_lerobot_policy_dir
-
-    if is_lerobot_policy_dir(path):
-        from oneact_gym.policies.lerobot_adapter import LeRobotChunkPolicy
-
-        policy = LeRobotChunkPolicy(path, device="cpu" if device == "auto" else device)
-        return policy, policy.env_kwargs(), policy.weights_key(), f"LeRobot {policy.config.type}"
-    from oneact_gym.policies import ActionChunkPolicy
-    from oneact_gym.policies.serialization import resolve_saved
-    from oneact_gym.stages import weights_key
-
-    folder = resolve_saved(path)
-    ours = ActionChunkPolicy.load(folder, device=device)
-    cfg = ours.config
-    kw: dict = {"obs_mode": "state"}
-    if cfg.cameras:
-        kw = {"obs_mode": "both" if cfg.use_scene else "pixels", "image_size": cfg.image_size}
-    return ours, kw, weights_key(folder), "oneact-gym ACT"
-
-
-def _variants(text: str) -> dict[str, tuple[str, dict]]:
-    from oneact_gym.pipeline import parse_modes
-    from oneact_gym.wrappers import ENSEMBLE_MODES, EXECUTION_MODES
-
-    modes = parse_modes(text)
-    known = (*ENSEMBLE_MODES, *EXECUTION_MODES)
-    unknown = [m for m in modes if m not in known]
-    if unknown or not modes:
-        raise UserError(f"--modes {text!r}: modes must be among {', '.join(known)}, or 'all'")
-    return {m: (m, {}) for m in modes}
+    parser.add_argument(
+        "--weak-policy",
+        default=None,
+        help="for modes that need one (bid): a weaker policy of the same training",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate and print one line per mode (success rate, Wilson interval)."""
     check_input_dir(args.policy, "POLICY", "policy folder")
     out = check_output_dir(args.out)
-    variants = _variants(args.modes)
-    from oneact_gym.pipeline import set_torch_threads
-    from oneact_gym.stages import EvalEnvs, evaluate_variants
+    variants = {m: (m, {}) for m in args.modes}
+    from oneact_gym.execution.registry import get_mode
+    from oneact_gym.experiments.stages import EvalEnvs, evaluate_variants
+    from oneact_gym.policies.devices import set_torch_threads
 
+    weak_modes = [m for m in args.modes if get_mode(m).needs_weak_policy]
+    if weak_modes and args.weak_policy is None:
+        raise UserError(
+            f"--modes {','.join(weak_modes)} needs --weak-policy DIR (an earlier checkpoint of "
+            "the same training, e.g. a run's model_early)"
+        )
     set_torch_threads(args.threads, args.device)
     policy, env_kwargs, weights, kind = load_chunk_policy(args.policy, args.device)
+    weak, weak_weights = None, ""
+    if weak_modes:
+        check_input_dir(args.weak_policy, "--weak-policy", "policy folder")
+        weak, _, weak_weights, _ = load_chunk_policy(args.weak_policy, args.device)
     from oneact_gym.envs.controller import EVAL_K_POS
 
     # the evaluation gain of run and bench (the envs' default is the recording gain)
@@ -119,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             eval_seed=args.eval_seed,
             max_steps=args.max_steps,
+            weak_policy=weak,
+            weak_weights=weak_weights,
             on_result=report,
         )
     print(f"evaluated {len(variants)} modes in {time.perf_counter() - t0:.1f} s; results in {out}")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 
 from oneact_gym.cli._args import (
-    UserError,
     act_overrides,
     add_backend_arguments,
     add_workers_argument,
@@ -13,6 +12,7 @@ from oneact_gym.cli._args import (
     check_input_file,
     check_output_dir,
     device_name,
+    execution_modes,
     nonnegative_int,
     positive_int,
     steps_scale_note,
@@ -70,9 +70,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--modes",
-        default="all",
-        help="comma-separated ensembling modes (none, fixed, adaptive, reset, adaptive+reset) "
-        "or 'all'",
+        type=execution_modes,
+        default="ensembling",
+        help="comma-separated execution modes (any registered name: none, fixed, adaptive, "
+        "reset, adaptive+reset, chunk_m, cogact, async, bid, consensus, the Table 1 variants), "
+        "a group (ensembling = the paper's five, rules, paper, ours) or 'all'",
     )
     parser.add_argument(
         "--episodes", type=positive_int, default=50, help="evaluation episodes per mode"
@@ -123,19 +125,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _modes(text: str) -> tuple[str, ...]:
-    from oneact_gym.pipeline import parse_modes
-    from oneact_gym.wrappers import ENSEMBLE_MODES
-
-    modes = parse_modes(text)
-    unknown = [m for m in modes if m not in ENSEMBLE_MODES]
-    if unknown or not modes:
-        raise UserError(
-            f"--modes {text!r}: modes must be among {', '.join(ENSEMBLE_MODES)}, or 'all'"
-        )
-    return modes
-
-
 def run(args: argparse.Namespace) -> int:
     """Run or resume the main job and print a one-line summary."""
     out = args.out or f"oneact_run_{args.task}"
@@ -148,7 +137,8 @@ def run(args: argparse.Namespace) -> int:
         args.set,
         reserved={"cameras": "--obs", "image_size": "--image-size"},
     )
-    from oneact_gym.pipeline import RunConfig, run_pipeline, set_torch_threads, summary_line
+    from oneact_gym.experiments.run import RunConfig, run_pipeline, summary_line
+    from oneact_gym.policies.devices import set_torch_threads
 
     cfg = RunConfig(
         task=args.task,
@@ -158,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         obs=args.obs,
         preset=args.preset,
         steps=args.steps,
-        modes=_modes(args.modes),
+        modes=args.modes,
         episodes=args.episodes,
         eval_seed=args.eval_seed,
         n_envs=args.envs,

@@ -2,9 +2,9 @@
 
 Re-record the bundled demonstrations (deterministic for a given ``--seed``)::
 
-    python -m oneact_gym.cli.scripted_demo --task push --out oneact_gym/demos/push.json
+    python -m oneact_gym.cli.scripted_demo --task push --out oneact_gym/demo/bundled/push.json
 
-See :mod:`oneact_gym.demos.scripted_operator` for how the operator moves.
+See :mod:`oneact_gym.teleop.scripted_operator` for how the operator moves.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from collections.abc import Sequence
 
 from oneact_gym.cli import invoke, make_parser
 from oneact_gym.cli._args import check_output_file, nonnegative_int, task_name
-from oneact_gym.demos.scripted_operator import RECORDING_SCENES
 from oneact_gym.tasks import task_names
+from oneact_gym.teleop.scripted_operator import RECORDING_SCENES
 
 __all__ = ["add_arguments", "main", "run"]
 
@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Record and save the demo; 1 (nothing saved) when the scripted operator fails the task."""
     check_output_file(args.out)
-    from oneact_gym.demos.scripted_operator import record_scripted_demo
+    from oneact_gym.teleop.scripted_operator import record_scripted_demo
 
     demo, success = record_scripted_demo(args.task, seed=args.seed)
     if not success:

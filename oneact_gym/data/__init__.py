@@ -1,10 +1,10 @@
 """Datasets of recorded episodes (HDF5, one file per episode, ACT-compatible keys).
 
-:mod:`~oneact_gym.data.episodes` is the on-disk format (with checksums);
-:mod:`~oneact_gym.data.generation` fills a folder with replays (attempt order, resume,
-identity check); :mod:`~oneact_gym.data.replay_pool` runs those replays in worker processes.
+:mod:`~oneact_gym.data.episodes` is the on-disk format (with checksums). Filling a folder with
+replays is :mod:`oneact_gym.augment`.
 """
 
+from oneact_gym._lazy import lazy_exports
 from oneact_gym.data.episodes import (
     CHECKSUM_ATTR,
     DATASET_VERSION,
@@ -19,33 +19,14 @@ from oneact_gym.data.episodes import (
     write_episode,
     write_meta,
 )
-from oneact_gym.data.generation import (
-    IDENTITY_KEYS,
-    AugmentationReport,
-    ResumePoint,
-    attempt_seed,
-    check_dataset_matches,
-    find_resume_point,
-    generate_dataset,
-)
-from oneact_gym.data.replay_pool import ReplayPool, ReplayWorkerError
 
 __all__ = [
     "CHECKSUM_ATTR",
     "DATASET_VERSION",
-    "IDENTITY_KEYS",
-    "AugmentationReport",
     "DatasetError",
     "Episode",
-    "ReplayPool",
-    "ReplayWorkerError",
-    "ResumePoint",
     "array_digest",
-    "attempt_seed",
-    "check_dataset_matches",
     "episode_path",
-    "find_resume_point",
-    "generate_dataset",
     "list_episodes",
     "read_episode",
     "read_meta",
@@ -53,3 +34,13 @@ __all__ = [
     "write_episode",
     "write_meta",
 ]
+
+# Filling a dataset with replays moved to oneact_gym.augment (one release of grace).
+_MOVED = {
+    name: "oneact_gym.augment.generation"
+    for name in ("IDENTITY_KEYS", "AugmentationReport", "ResumePoint", "attempt_seed",
+                 "check_dataset_matches", "find_resume_point", "generate_dataset")
+}  # fmt: skip
+_MOVED.update(ReplayPool="oneact_gym.augment.replay_pool",
+              ReplayWorkerError="oneact_gym.augment.replay_pool")  # fmt: skip
+__getattr__, __dir__ = lazy_exports(__name__, {}, __all__, moved=_MOVED)

@@ -1,7 +1,7 @@
 """The task-env protocol: what augmentation, evaluation and the pipeline need from an env.
 
 Any gymnasium env whose ``env.unwrapped`` provides the members of :class:`TaskEnv` works with
-:class:`~oneact_gym.wrappers.DemoAugmentationEnv`, :func:`~oneact_gym.evaluation.
+:class:`~oneact_gym.wrappers.DemoAugmentationEnv`, :func:`~oneact_gym.evaluation.rollouts.
 evaluate_success`, ``oneact-gym run`` and ``bench``. The built-in ones are
 :class:`~oneact_gym.envs.panda.OneActTaskEnv` (PyBullet) and :class:`~oneact_gym.envs.franka.
 FrankaEnv` (hardware). :func:`check_task_env` says, one line per piece, what an env lacks.

@@ -3,8 +3,9 @@
 ``with use_backend("ray", address):`` starts a local Ray instance (``address=None``), joins a
 running cluster (``"auto"`` or ``"ray://host:10001"`` / ``"host:6379"``), and makes
 :func:`active` return a :class:`RayBackend` for the block; generation
-(:func:`oneact_gym.data.generation.generate_dataset`), evaluation
-(:func:`oneact_gym.stages.evaluate_variants`) and ``bench`` then send their jobs to Ray. Outside
+(:func:`oneact_gym.augment.generation.generate_dataset`), evaluation
+(:func:`oneact_gym.experiments.stages.evaluate_variants`) and ``bench`` then send their jobs to
+Ray. Outside
 such a block :func:`active` is ``None`` and everything runs as before. This module imports no
 Ray: Ray is the optional ``[ray]`` extra, and :func:`import_ray` says how to install it.
 """

@@ -24,7 +24,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -33,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from oneact_gym._runs import next_run_dir
 from oneact_gym.policies.checkpoint import rng_state, save_checkpoint
 from oneact_gym.policies.train_state import TrainablePolicy, TrainState
 
@@ -56,19 +56,6 @@ __all__ = [
 
 _VAL_CHUNK = 256  # validation samples per forward pass (bounds memory for camera models)
 _ESTIMATE_AFTER = 5  # steps timed before the "what will happen" line
-
-
-def next_run_dir(root: str | os.PathLike, name: str) -> Path:
-    """``root/<name>_<n>`` with ``n`` one more than the largest existing (SB3's habit)."""
-    root = Path(root)
-    pattern = re.compile(rf"^{re.escape(name)}_(\d+)$")
-    n = 0
-    if root.is_dir():
-        for p in root.iterdir():
-            m = pattern.match(p.name)
-            if m and p.is_dir():
-                n = max(n, int(m.group(1)))
-    return root / f"{name}_{n + 1}"
 
 
 def rollout_success_rate(

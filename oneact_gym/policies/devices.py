@@ -1,17 +1,65 @@
-"""Where the policy's tensors live and how many CPU threads torch may use meanwhile."""
+"""Devices and threads, one home: which device names are valid, where the policy's tensors
+live, and how many CPU threads torch may use.
+
+torch is imported inside the functions: :func:`check_device` validates a name for a config
+(``run``, ``bench``) without paying for torch unless the name is a CUDA device.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import re
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
-__all__ = ["resolve_device", "torch_threads"]
+__all__ = ["check_device", "resolve_device", "set_torch_threads", "torch_threads"]
+
+_DEVICE = re.compile(r"auto|cpu|cuda(:\d+)?")
+
+
+def check_device(device: str, field: str = "device") -> str:
+    """Validate a torch device name before any work: ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
+
+    Raises:
+        ValueError: another name, or a CUDA device this machine does not have.
+    """
+    if not isinstance(device, str) or not _DEVICE.fullmatch(device):
+        raise ValueError(f"{field} must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {device!r}")
+    if device.startswith("cuda"):
+        import torch
+
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        index = int(device.split(":")[1]) if ":" in device else 0
+        if index >= count:
+            raise ValueError(
+                f"{field} {device!r}: this machine has {count} CUDA device(s); use 'cpu' or 'auto'"
+            )
+    return device
+
+
+def set_torch_threads(threads: int | None, device: str = "auto") -> None:
+    """Set torch's intra-op threads; ``None`` means 1 on a CPU-only run, else torch's default.
+
+    Why 1: on a 2-core machine shared with other jobs, torch's default (one thread per core)
+    made an ACT ``cpu``-preset training step ~15x slower (measured: ~4 s/step vs 0.23 s/step with
+    one thread), because its worker threads spin-wait for cores that other processes hold.
+    """
+    import torch
+
+    if threads is None:
+        if device not in ("auto", "cpu") or torch.cuda.is_available():
+            return
+        threads = 1
+    torch.set_num_threads(max(1, int(threads)))
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
     """``"auto"`` -> CUDA when available, else CPU; other values as ``torch.device``."""
+    import torch
+
     if str(device) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     dev = torch.device(device)
@@ -23,6 +71,8 @@ def resolve_device(device: str | torch.device) -> torch.device:
 @contextlib.contextmanager
 def torch_threads(n: int | None) -> Iterator[None]:
     """Run the block with ``n`` torch intra-op threads (``None``: unchanged), then restore."""
+    import torch
+
     previous = torch.get_num_threads()
     if n is None or n == previous:
         yield

@@ -4,7 +4,8 @@
 ``checkpoints/<step>/pretrained_model``: ``config.json``, ``model.safetensors`` and the
 ``policy_preprocessor.json`` / ``policy_postprocessor.json`` pipelines) and exposes the chunk
 policy interface of :class:`~oneact_gym.wrappers.TemporalEnsembleWrapper` and
-:func:`~oneact_gym.evaluation.evaluate_success`: ``predict_chunk(observation) -> (n_envs, H, 4)``
+:func:`~oneact_gym.evaluation.rollouts.evaluate_success`: ``predict_chunk(observation) -> (n_envs,
+H, 4)``
 and ``action_stats``. Every execution mode (``none``, ``fixed``, ``adaptive``, ``reset``,
 ``adaptive+reset``, ``chunk_m``, ...) then runs it on our tasks.
 

@@ -7,7 +7,7 @@ the robot into teaching mode (panda-py's gravity-compensated hand-guiding; the s
 backend's stand-in), then each control tick, on the env's clock:
 
 * reads the measured EE and records it through the same
-  :class:`~oneact_gym.recording.DemoRecorder` (:meth:`~oneact_gym.recording.DemoRecorder.
+  :class:`~oneact_gym.demo.recording.DemoRecorder` (:meth:`~oneact_gym.demo.recording.DemoRecorder.
   record_sample`), so the demo format is the one every device writes;
 * applies the gripper toggles (a key) through the env's safety limits on the width;
 * checks the hand's motion against the env's safety limits: an EE that leaves the safety box, or
@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from oneact_gym.recording import DemoRecorder
+from oneact_gym.demo.recording import DemoRecorder
 
 __all__ = ["TeachingDriver", "supports_teaching"]
 

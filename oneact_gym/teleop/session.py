@@ -6,7 +6,7 @@ driver:
 1. **record**: each control tick it polls the device, applies the events to the operator's
    :class:`Hand` (velocity keys integrate at the current speed, a pose sets it, space toggles
    the gripper) and hands the sample to the driver -- :class:`TeleopDriver` commands the env
-   through :class:`~oneact_gym.recording.DemoRecorder` (keyboard, space mouse),
+   through :class:`~oneact_gym.demo.recording.DemoRecorder` (keyboard, space mouse),
    :class:`~oneact_gym.teleop.kinesthetic.TeachingDriver` records an arm guided by hand.
    Anchors are marked by the ``anchor`` button or, when the operator does not mark them, at
    grasp (the next anchor is an object) and release (the next anchor is a goal);
@@ -33,9 +33,9 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
-from oneact_gym.demonstration import Demonstration
+from oneact_gym.demo.recording import DemoRecorder
+from oneact_gym.demo.value import Demonstration
 from oneact_gym.envs.spaces import WORKSPACE_HIGH, WORKSPACE_LOW
-from oneact_gym.recording import DemoRecorder
 from oneact_gym.teleop.events import DeviceEvent, EventLog, events_path_for
 from oneact_gym.teleop.keymap import keymap_text
 from oneact_gym.teleop.windows import Window

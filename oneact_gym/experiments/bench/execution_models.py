@@ -1,0 +1,101 @@
+"""The models of the execution suite: the trained policy and the weaker policy ``bid`` contrasts.
+
+One ACT model per (task, demos, seed), in the Table 1 grid's layout
+(``OUT/models/<task>/d<N>_s<seed>``, trained through
+:func:`oneact_gym.experiments.stages.ensure_policy` with
+the grid's keys, so a bench folder shared with ``bench --suite table1`` trains each model once).
+Bidirectional Decoding's forward contrast needs a weaker policy of the same run: the run's
+snapshot at ``early_fraction`` of its steps, saved during training into ``<model>/early``. A model
+trained before (without the snapshot) gets it by training the same data with the same seed for
+that many steps: with the constant learning rate of the presets this replays the run's first
+steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from oneact_gym.experiments.stages import ensure_policy, read_json, write_json
+
+__all__ = ["EARLY_FRACTION", "early_steps", "ensure_models"]
+
+EARLY_FRACTION: float = 0.2
+"""Where in the run the weak policy of ``bid`` is taken: 20 % of the training steps."""
+
+
+def early_steps(steps: int, fraction: float = EARLY_FRACTION) -> int:
+    """Steps of the weak policy: ``fraction`` of ``steps``, at least 1."""
+    return max(1, int(round(steps * fraction)))
+
+
+def ensure_models(
+    task: str,
+    data_dir: Path,
+    model_dir: Path,
+    n_demos: int,
+    steps: int,
+    *,
+    preset: str,
+    seed: int,
+    obs: str,
+    device: str = "auto",
+    tensorboard_log: Path | None = None,
+    progress_bar: bool = False,
+    early_fraction: float = EARLY_FRACTION,
+    say: Callable[[str], None] = print,
+) -> tuple[Any, Any]:
+    """``(policy, weak_policy)`` of one (task, demos, seed), trained or loaded from ``model_dir``.
+
+    ``weak_policy`` is the same run at ``early_fraction`` of its ``steps`` (``model_dir/early``).
+    """
+    from oneact_gym.policies import ActionChunkPolicy, ChunkDataset
+
+    cameras = () if obs == "state" else None
+    ds = ChunkDataset.from_folder(data_dir, cameras=cameras, n_episodes=n_demos)
+    dataset_key = f"{ds.fingerprint()}:{n_demos}"
+    early_dir = model_dir / "early"
+    early = early_steps(steps, early_fraction)
+    want_early = {"dataset": dataset_key, "steps": early, "preset": preset, "seed": int(seed)}
+
+    def snapshot(info: dict[str, Any]) -> None:
+        if int(info["step"]) == early:
+            info["policy"].save(early_dir, trained_steps=early)
+            write_json(early_dir / "stage.json", want_early)
+
+    tag = model_dir.name
+    policy, tinfo = ensure_policy(
+        ds,
+        model_dir,
+        steps,
+        preset=preset,
+        seed=seed,
+        device=device,
+        tensorboard_log=tensorboard_log,
+        tb_log_name=f"{task}_{tag}",
+        progress_bar=progress_bar,
+        dataset_key=dataset_key,
+        callback=snapshot,
+    )
+    trained = "cached" if tinfo["skipped"] else f"trained in {tinfo['wall_time_s']:.0f} s"
+    say(f"[execution] {task} {tag}: model {trained}")
+    if read_json(early_dir / "stage.json") == want_early and (early_dir / "policy.json").is_file():
+        weak = ActionChunkPolicy.load(early_dir, device=device)
+    else:
+        weak, winfo = ensure_policy(
+            ds,
+            early_dir,
+            early,
+            preset=preset,
+            seed=seed,
+            device=device,
+            tensorboard_log=None,
+            progress_bar=progress_bar,
+            dataset_key=dataset_key,
+        )
+        say(
+            f"[execution] {task} {tag}: weak model ({early} steps) trained in "
+            f"{winfo['wall_time_s']:.0f} s"
+        )
+    return policy, weak

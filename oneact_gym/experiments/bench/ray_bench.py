@@ -1,0 +1,198 @@
+"""``bench --backend ray``: every (task, demos, seed) model of the grid and its cells as one Ray
+task with declared resources, results into the bench's own resumable cache.
+
+The driver augments each task's dataset (Ray replay actors when ``workers > 1``), puts the
+dataset files in the object store once, and submits one task per model that is not complete in
+the cache. A task unpacks the dataset into a temporary folder, trains and evaluates exactly as
+the local bench does (:func:`oneact_gym.experiments.bench.grid._run_model`) and returns the files
+it made --
+the final policy, its stage record, the cell results, the TensorBoard run -- as bytes; the driver
+writes them under ``OUT`` with the one crash-safe writer as each task finishes. No shared file
+system is needed. A killed driver loses only the models in flight: the rerun submits the rest,
+and several drivers may fill one grid (a model's files are the same whoever computes them).
+:func:`oneact_gym.experiments.bench.grid.run_benchmark` then reads the whole grid from the cache.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from oneact_gym._io import atomic_write
+from oneact_gym.experiments.bench.grid import BenchConfig, _run_model, task_dataset
+from oneact_gym.experiments.stages import (
+    EvalEnvs,
+    eval_cache_key,
+    read_json,
+    settings_hash,
+    weights_key,
+)
+from oneact_gym.parallel.backend import import_ray
+
+__all__ = ["fill_grid", "model_resources", "pending_models"]
+
+#: folders of a model's training run not sent back: the checkpoints only resume an unfinished
+#: training, and a model that comes back is finished
+_NOT_RETURNED = ("checkpoints",)
+
+
+def model_resources(config: BenchConfig) -> dict[str, float]:
+    """What one model task asks Ray for: one CPU, plus one GPU when ``config.device`` is CUDA."""
+    return {"num_cpus": 1, "num_gpus": 1 if config.device.startswith("cuda") else 0}
+
+
+def _model_complete(
+    config: BenchConfig,
+    out: Path,
+    task: str,
+    tag: str,
+    dataset_key: str,
+    seed: int,
+    variants: Mapping[str, tuple[str, Mapping[str, Any]]],
+) -> bool:
+    """Whether ``out`` holds this model (same data, steps, preset, seed) and all its cells."""
+    model_dir = out / "models" / task / tag
+    want = {
+        "dataset": dataset_key,
+        "steps": int(config.steps.get(task, 3000)),
+        "preset": config.preset,
+        "seed": int(seed),
+    }
+    if read_json(model_dir / "stage.json") != want or not (model_dir / "policy.json").is_file():
+        return False
+    weights = weights_key(model_dir)
+    for name, (mode, params) in variants.items():
+        settings = eval_cache_key(
+            weights=weights,
+            mode=mode,
+            params=params,
+            episodes=config.episodes,
+            eval_seed=config.eval_seed,
+            env_kwargs=config.env_kwargs(),
+            max_steps=config.max_steps,
+        )
+        cached = read_json(out / "cells" / task / tag / f"{name.replace('+', '_')}.json")
+        if not (isinstance(cached, dict) and cached.get("key") == settings_hash(settings)):
+            return False
+    if "bc" in config.baselines:
+        from oneact_gym.experiments.bench.grid import BC_VARIANT
+
+        return (out / "cells" / task / tag / f"{BC_VARIANT}.json").is_file()
+    return True
+
+
+def pending_models(config: BenchConfig, out: Path, task: str) -> list[tuple[int, int]]:
+    """The ``(demos, seed)`` models of ``task`` not complete in ``out`` (dataset made)."""
+    from oneact_gym.policies import ChunkDataset
+
+    variants = config.variant_table()
+    cameras = () if config.obs == "state" else None
+    todo = []
+    for n_demos in config.demos:
+        ds = ChunkDataset.from_folder(out / "data" / task, cameras=cameras, n_episodes=n_demos)
+        key = f"{ds.fingerprint()}:{n_demos}"
+        for seed in config.seeds:
+            if not _model_complete(config, out, task, f"d{n_demos}_s{seed}", key, seed, variants):
+                todo.append((n_demos, seed))
+    return todo
+
+
+def _folder_files(root: Path) -> dict[str, bytes]:
+    """Every file under ``root`` -> its bytes, keyed by the path relative to ``root``."""
+    return {
+        p.relative_to(root).as_posix(): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and not p.name.endswith(".tmp")
+    }
+
+
+def _model_task(
+    config: BenchConfig, task: str, n_demos: int, seed: int, data: dict[str, bytes], threads: int
+) -> dict[str, bytes]:
+    """Body of one model task: train + evaluate in a scratch folder, return the files made."""
+    import torch
+
+    torch.set_num_threads(int(threads))
+    with tempfile.TemporaryDirectory(prefix="oneact-ray-bench-") as tmp:
+        out = Path(tmp)
+        data_dir = out / "data" / task
+        for rel, blob in data.items():
+            _write_bytes(data_dir / rel, blob)
+        with EvalEnvs(task, min(config.n_envs, config.episodes), config.env_kwargs()) as envs:
+            _run_model(
+                config, out, task, n_demos, seed, config.variant_table(), envs, _quiet, False
+            )
+        files = {}
+        for rel, blob in _folder_files(out).items():
+            parts = rel.split("/")
+            if parts[0] == "data" or any(p in _NOT_RETURNED for p in parts):
+                continue
+            files[rel] = blob
+        return files
+
+
+def _write_bytes(path: Path, blob: bytes) -> None:
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(blob))
+
+
+def _quiet(msg: str) -> None:
+    del msg
+
+
+def fill_grid(
+    config: BenchConfig,
+    out: str | Path,
+    *,
+    progress_bar: bool = True,
+    say: Callable[[str], None] = print,
+) -> dict[str, int]:
+    """Compute every model and cell of the grid missing from ``out`` on the connected Ray
+    cluster (call inside ``use_backend("ray")``); returns ``{"submitted", "done"}`` models.
+
+    Raises:
+        ImportError: Ray is not installed (one line with the install hint).
+    """
+    import torch
+
+    ray = import_ray()
+    out = Path(out)
+    remote = ray.remote(_model_task).options(**model_resources(config), max_retries=0)
+    threads = torch.get_num_threads()
+    refs: dict[Any, tuple[str, int, int]] = {}
+    for task in config.tasks:
+        data_dir, _ = task_dataset(config, out, task, progress_bar)
+        todo = pending_models(config, out, task)
+        if not todo:
+            continue
+        data_ref = ray.put(_folder_files(data_dir))
+        for n_demos, seed in todo:
+            ref = remote.remote(config, task, n_demos, seed, data_ref, threads)
+            refs[ref] = (task, n_demos, seed)
+    say(f"[bench] ray: {len(refs)} model task(s) submitted")
+    bar = None
+    if progress_bar and refs:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(refs), desc="bench models (ray)", unit="model")
+    done, waiting = 0, list(refs)
+    try:
+        while waiting:
+            ready, waiting = ray.wait(waiting, num_returns=1)
+            task, n_demos, seed = refs[ready[0]]
+            files = ray.get(ready[0])
+            stage = f"models/{task}/d{n_demos}_s{seed}/stage.json"
+            # the stage record last: a driver killed in between retrains rather than trusts
+            for rel in sorted(files, key=lambda r: r == stage):
+                _write_bytes(out / rel, files[rel])
+            done += 1
+            say(f"[bench] ray: {task} d{n_demos}_s{seed} done ({done}/{len(refs)})")
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        for ref in waiting:
+            ray.cancel(ref, force=True)
+    return {"submitted": len(refs), "done": done}

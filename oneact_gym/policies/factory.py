@@ -1,0 +1,50 @@
+"""Load any saved chunk policy: ours (``policy.json`` + ``weights.pt``) or a LeRobot folder.
+
+The factory lives with what it makes (LeRobot's ``policies/factory.py`` habit); ``oneact-gym
+eval`` and ``bench --policy`` both call :func:`load_chunk_policy`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+__all__ = ["load_chunk_policy", "weights_key"]
+
+
+def weights_key(model_dir: str | os.PathLike) -> str:
+    """Short hash identifying a saved policy's weights (16 hex digits of its ``policy.json``'s
+    ``weights_sha256``; empty when the folder has none)."""
+    path = Path(model_dir) / "policy.json"
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return ""
+    return str(record.get("weights_sha256", ""))[:16] if isinstance(record, dict) else ""
+
+
+def load_chunk_policy(path: str | os.PathLike, device: str) -> tuple[Any, dict, str, str]:
+    """``(policy, env_kwargs, weights_key, kind)`` of a saved policy folder, ours or LeRobot's.
+
+    ``env_kwargs`` are the observation settings of the env the policy reads (``obs_mode``,
+    ``image_size``); ``kind`` names the policy for reports.
+    """
+    from oneact_gym.policies.lerobot_adapter import is_lerobot_policy_dir
+
+    if is_lerobot_policy_dir(path):
+        from oneact_gym.policies.lerobot_adapter import LeRobotChunkPolicy
+
+        policy = LeRobotChunkPolicy(path, device="cpu" if device == "auto" else device)
+        return policy, policy.env_kwargs(), policy.weights_key(), f"LeRobot {policy.config.type}"
+    from oneact_gym.policies.action_chunk_policy import ActionChunkPolicy
+    from oneact_gym.policies.serialization import resolve_saved
+
+    folder = resolve_saved(path)
+    ours = ActionChunkPolicy.load(folder, device=device)
+    cfg = ours.config
+    kw: dict = {"obs_mode": "state"}
+    if cfg.cameras:
+        kw = {"obs_mode": "both" if cfg.use_scene else "pixels", "image_size": cfg.image_size}
+    return ours, kw, weights_key(folder), "oneact-gym ACT"
