@@ -22,6 +22,7 @@ the other attributes are exactly what they were before checksums were added.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -34,13 +35,16 @@ from typing import Any
 import h5py
 import numpy as np
 
-from oneact_gym._io import atomic_write
+from oneact_gym._io import atomic_write, hdf5_in_memory
 
 __all__ = [
     "CHECKSUM_ATTR",
     "DATASET_VERSION",
     "DatasetError",
     "Episode",
+    "EpisodeDamaged",
+    "EpisodeTooNew",
+    "EpisodeUnavailable",
     "array_digest",
     "episode_path",
     "list_episodes",
@@ -60,6 +64,20 @@ _STATE_KEYS = ("observations/qpos", "observations/scene", "action")
 
 class DatasetError(ValueError):
     """A dataset file or folder is missing, malformed or inconsistent."""
+
+
+class EpisodeDamaged(DatasetError):
+    """An episode file whose damage is proven: its checksums do not match, or it is not (or no
+    longer) readable as HDF5 (truncated, overwritten). A resume may redo it."""
+
+
+class EpisodeUnavailable(DatasetError):
+    """An episode file that cannot be opened now (another process holds it open for writing,
+    no permission, an I/O error): nothing says it is damaged, so nothing may remove it."""
+
+
+class EpisodeTooNew(DatasetError):
+    """An episode file of a newer format version than this oneact-gym reads."""
 
 
 @dataclass(frozen=True)
@@ -137,7 +155,8 @@ def write_episode(
 
     def write(tmp: str) -> None:
         digests: dict[str, str] = {}
-        with h5py.File(tmp, "w") as f:
+        # built in memory: a full disk is one OSError, not a crash of the HDF5 library
+        with hdf5_in_memory(tmp) as f:
             obs = f.create_group("observations")
             for key, data in (
                 ("observations/qpos", episode.qpos.astype(np.float32)),
@@ -184,6 +203,7 @@ def read_episode(path: str | os.PathLike, load_images: bool = True) -> Episode:
     path = Path(path)
     try:
         with h5py.File(path, "r") as f:
+            _refuse_newer(path, f.attrs.get("version", None))
             for key in _STATE_KEYS:
                 if key not in f:
                     raise DatasetError(f"{path}: missing dataset /{key}")
@@ -214,10 +234,40 @@ def read_episode(path: str | os.PathLike, load_images: bool = True) -> Episode:
         if str(path) in str(exc):
             raise
         raise DatasetError(f"{path}: {exc}") from exc
-    except (OSError, KeyError, ValueError, RuntimeError) as exc:
+    except OSError as exc:
+        if exc.errno is not None:  # the system refused (a lock, permissions, I/O): not damage
+            raise EpisodeUnavailable(_unavailable(path, exc)) from exc
+        raise EpisodeDamaged(f"{path}: not a readable HDF5 episode ({exc})") from exc
+    except (KeyError, ValueError, RuntimeError) as exc:
         # h5py reports damaged metadata as OSError, KeyError or RuntimeError (bad B-tree or heap
         # signatures, unreadable attribute messages)
-        raise DatasetError(f"{path}: not a readable HDF5 episode ({exc})") from exc
+        raise EpisodeDamaged(f"{path}: not a readable HDF5 episode ({exc})") from exc
+
+
+def _refuse_newer(path: Path, version: Any) -> None:
+    try:
+        newer = version is not None and int(version) > DATASET_VERSION
+    except (TypeError, ValueError):
+        return  # not a number: the checksums decide
+    if newer:
+        raise EpisodeTooNew(
+            f"{path}: written by a newer oneact-gym (format {int(version)}; this one reads "
+            f"format <= {DATASET_VERSION}); upgrade oneact-gym (pip install -U oneact-gym)"
+        )
+
+
+def _unavailable(path: Path, exc: OSError) -> str:
+    """One line: why ``path`` cannot be opened now, that nothing changed, and the fix."""
+    if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK) or "lock" in str(exc):
+        why = "another process holds it open for writing (HDF5 file lock)"
+        fix = "let that process finish (or stop it), then rerun"
+    elif exc.errno in (errno.EACCES, errno.EPERM):
+        why = "permission denied"
+        fix = "give this user read access to it (chmod u+r), then rerun"
+    else:
+        why = exc.strerror or os.strerror(exc.errno or 0)
+        fix = "check the file and the disk, then rerun"
+    return f"{path}: cannot be opened now: {why}; nothing was changed: {fix}"
 
 
 def array_digest(array: np.ndarray) -> str:
@@ -257,15 +307,16 @@ def _verify(
         digests = dict(record["datasets"])
         attrs_digest = record["attrs"]
     except (TypeError, ValueError, KeyError) as exc:
-        raise DatasetError(f"{path}: unreadable {CHECKSUM_ATTR} attribute ({exc}); {fix}") from exc
+        why = f"unreadable {CHECKSUM_ATTR} attribute ({exc})"
+        raise EpisodeDamaged(f"{path}: {why}; {fix}") from exc
     if set(digests) != in_file:
         diff = sorted(set(digests) ^ in_file)
-        raise DatasetError(f"{path}: datasets {diff} do not match the checksums; {fix}")
+        raise EpisodeDamaged(f"{path}: datasets {diff} do not match the checksums; {fix}")
     for key, array in arrays.items():
         if array_digest(array) != digests[key]:
-            raise DatasetError(f"{path}: checksum mismatch in /{key}; {fix}")
+            raise EpisodeDamaged(f"{path}: checksum mismatch in /{key}; {fix}")
     if _attrs_digest(attrs) != attrs_digest:
-        raise DatasetError(f"{path}: checksum mismatch in the file attributes; {fix}")
+        raise EpisodeDamaged(f"{path}: checksum mismatch in the file attributes; {fix}")
 
 
 def _py(value: Any) -> Any:
@@ -330,5 +381,9 @@ def validate_dataset(directory: str | os.PathLike) -> tuple[int, str | None]:
         n += 1
     expected_n = meta.get("n_episodes")
     if expected_n is not None and expected_n != n:
-        return n, f"{directory}/meta.json: says n_episodes={expected_n} but {n} files are valid"
+        return n, (
+            f"{directory}/meta.json: says n_episodes={expected_n} but {n} files are valid "
+            "(a run stopped between an episode and meta.json); rerun the `oneact-gym augment` "
+            "command that made it to repair meta.json"
+        )
     return n, None

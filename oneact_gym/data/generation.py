@@ -18,6 +18,7 @@ has that method), so it knows nothing of warps or demonstrations:
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
@@ -26,9 +27,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from oneact_gym._io import stale_temps
 from oneact_gym.data.episodes import (
     DatasetError,
     Episode,
+    EpisodeDamaged,
+    EpisodeTooNew,
+    EpisodeUnavailable,
     list_episodes,
     read_episode,
     read_meta,
@@ -164,45 +169,80 @@ class ResumePoint:
         n_episodes: valid episodes ``episode_0 .. episode_<n-1>`` kept.
         next_attempt: first attempt index still to replay.
         attempts: replays counted by earlier runs (``meta.json``).
-        stale: files a resume removes: temporaries, the first missing, unreadable or corrupt
-            episode and every episode after it.
+        stale: files a resume removes: temporaries of stopped runs, the first episode whose
+            damage the checksums prove (or that is no longer HDF5) and every episode after it
+            (regenerated identically), or every episode after a missing index.
+        reasons: why each of :attr:`stale` goes (one line each, printed by
+            :meth:`remove_stale`).
     """
 
     n_episodes: int
     next_attempt: int
     attempts: int
     stale: tuple[Path, ...]
+    reasons: tuple[str, ...] = ()
 
-    def remove_stale(self) -> None:
-        """Delete :attr:`stale` (files already gone are fine)."""
-        for path in self.stale:
+    def remove_stale(self, log: Callable[[str], None] | None = None) -> None:
+        """Delete :attr:`stale` (files already gone are fine), saying which and why: one line
+        per episode file to ``log`` (default: stderr)."""
+        log = log or (lambda line: print(line, file=sys.stderr))
+        reasons = self.reasons or ("",) * len(self.stale)
+        for path, why in zip(self.stale, reasons, strict=True):
             path.unlink(missing_ok=True)
+            if why:
+                log(f"augment: removed {path}: {why}")
 
 
 def find_resume_point(out_dir: str | os.PathLike) -> ResumePoint:
     """Scan ``out_dir`` (reads only) and say where a rerun continues; see :class:`ResumePoint`.
 
-    Every episode is read in full (images included) and checked against its checksums: a rerun
-    keeps only episodes that :func:`~oneact_gym.data.episodes.validate_dataset` would pass.
+    Every episode is read in full (images included) and checked against its checksums. Only
+    proven damage is redone (:class:`~oneact_gym.data.episodes.EpisodeDamaged`: a checksum
+    mismatch, a file no longer readable as HDF5), with the episodes after it.
+
+    Raises:
+        DatasetError: an episode cannot be opened now (a lock, permissions), is of a newer
+            format, or is invalid without proof of damage; the message names it, nothing
+            is removed.
     """
     out = Path(out_dir)
     if not (out / "meta.json").exists():
         return ResumePoint(0, 0, 0, ())
     old = read_meta(out)
-    stale = sorted(out.glob(".*.tmp"))
+    stale = stale_temps(out)
+    reasons = ["a temporary file of a stopped run"] * len(stale)
     files = list_episodes(out)
-    have, next_attempt = 0, 0
+    have, next_attempt, why, later = 0, 0, "", ""
     for k, path in enumerate(files):
         if path.name != f"episode_{k}.hdf5":
+            why = later = f"episode_{k}.hdf5 is missing, and episodes are made again in order"
             break
         try:
             ep = read_episode(path)
-        except DatasetError:
-            break  # an unreadable file cannot be a finished episode: redo it and what follows
+        except EpisodeDamaged as exc:
+            why = f"damaged ({_cause(exc, path)}); it is made again"
+            later = f"follows the damaged {path.name}; episodes are made again in order"
+            break
+        except (EpisodeUnavailable, EpisodeTooNew):
+            raise
+        except DatasetError as exc:
+            raise DatasetError(
+                f"{exc}; resuming would overwrite it, so nothing was changed: move it out of "
+                f"{out} (or choose a new --out folder), then rerun"
+            ) from exc
         have = k + 1
         next_attempt = int(ep.attrs.get("attempt", -1)) + 1
-    stale.extend(files[have:])
-    return ResumePoint(have, max(next_attempt, 0), int(old.get("attempts", 0)), tuple(stale))
+    for i, path in enumerate(files[have:]):
+        stale.append(path)
+        reasons.append(why if i == 0 else later)
+    attempts = int(old.get("attempts", 0))
+    return ResumePoint(have, max(next_attempt, 0), attempts, tuple(stale), tuple(reasons))
+
+
+def _cause(exc: DatasetError, path: Path) -> str:
+    """The message of ``exc`` without the path it starts with and the fix it ends with."""
+    text = str(exc).removeprefix(f"{path}: ")
+    return text.split("; the file is corrupt")[0]
 
 
 def generate_dataset(
@@ -312,10 +352,14 @@ def _accept(
                 continue
             attrs = {**episode.attrs, "attempt": attempt}
             episode = Episode(episode.qpos, episode.action, episode.scene, episode.images, attrs)
-            write_episode(out, have + accepted, episode)
+            written = write_episode(out, have + accepted, episode)
+            meta.update(n_episodes=have + accepted + 1)
+            try:
+                write_meta(out, meta)
+            except OSError:  # a full disk: meta.json still counts the episodes before it
+                written.unlink(missing_ok=True)
+                raise
             accepted += 1
-            meta.update(n_episodes=have + accepted)
-            write_meta(out, meta)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(acceptance=f"{100 * accepted / tried:.0f}%")

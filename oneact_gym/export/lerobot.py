@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from oneact_gym._io import disk_full_error, is_disk_full, remove_stale_temps, temp_prefix
 from oneact_gym.export.source import (
     ACTION_NAMES,
     STATE_NAMES,
@@ -325,7 +326,8 @@ def export_lerobot(data: str | os.PathLike, out: str | os.PathLike) -> Path:
 
     out = check_new_output(out)
     source = ExportSource.open(data)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    remove_stale_temps(out.parent, (out.name,))  # what a killed export of OUT left
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(out.name), suffix=".tmp", dir=out.parent))
     try:
         written = _write_frames(source, tmp, pa, pq, av)
         episodes, arrays = written["episodes"], written["arrays"]
@@ -373,8 +375,10 @@ def export_lerobot(data: str | os.PathLike, out: str | os.PathLike) -> Path:
         pq.write_table(pa.Table.from_pylist(episodes), tmp / _EPISODES_FILE)
         os.chmod(tmp, 0o777 & ~_umask())
         os.replace(tmp, out)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        if is_disk_full(exc, out):
+            raise disk_full_error(out) from exc  # one line naming OUT and the full disk
         raise
     return out
 

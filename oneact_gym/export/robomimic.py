@@ -30,7 +30,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from oneact_gym._io import atomic_write
+from oneact_gym._io import atomic_write, check_free_space, remove_stale_temps
 from oneact_gym.export.source import STATE_NAMES, ExportSource, check_new_output, scene_names
 
 __all__ = ["GYM_ENV_TYPE", "export_robomimic"]
@@ -58,6 +58,11 @@ def _env_args(source: ExportSource) -> dict:
     }
 
 
+def _room(source_bytes: int) -> int:
+    """Free bytes to ask for before writing episodes of ``source_bytes`` in the source folder."""
+    return int(2.2 * source_bytes) + (64 << 10)
+
+
 def _valid_indices(n: int, valid_fraction: float) -> set[int]:
     if not 0.0 <= valid_fraction < 1.0:
         raise ValueError(f"valid_fraction must be in [0, 1), got {valid_fraction}")
@@ -83,6 +88,11 @@ def export_robomimic(
     out = check_new_output(out)
     source = ExportSource.open(data)
     valid = _valid_indices(source.n_episodes, valid_fraction)
+    remove_stale_temps(out.parent, (out.name,))  # what a killed export of OUT left
+    # HDF5 can crash once one of its writes fails, so it must never meet a full disk: obs and
+    # next_obs hold each episode's data twice, compressed as in the source files
+    sizes = [p.stat().st_size for p in source.files]
+    check_free_space(out, _room(sum(sizes)))
 
     def write(tmp: str) -> None:
         total = 0
@@ -90,6 +100,7 @@ def export_robomimic(
         with h5py.File(tmp, "w") as f:
             grp = f.create_group("data")
             for i, ep in enumerate(source.episodes()):
+                check_free_space(out, _room(sizes[i]))  # another writer may fill the disk
                 name = f"demo_{i}"
                 names.append(name)
                 demo = grp.create_group(name)
