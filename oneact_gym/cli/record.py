@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
+from pathlib import Path
 from typing import Any
 
 from oneact_gym.cli._args import (
@@ -148,9 +150,28 @@ def _robot_session(args: argparse.Namespace, kind: str, device: Any, seed: int) 
     return session, env, device
 
 
+def _check_names_fit(out: str) -> None:
+    """Refuse, before the session, an ``--out`` whose demo or event stream (written beside it
+    at the end) would pass the file-name limit: the session would be lost."""
+    from oneact_gym._io import NAME_MAX
+    from oneact_gym.teleop.events import events_path_for
+
+    demo, beside = Path(out), events_path_for(out)
+    longest = NAME_MAX - len(os.fsencode(beside.name)) + len(os.fsencode(demo.name))
+    for path in (demo, beside):
+        size = len(os.fsencode(path.name))
+        if size > NAME_MAX:
+            raise UserError(
+                f"--out {out}: {'its event stream ' if path is beside else ''}{path.name[:24]}... "
+                f"would be a {size}-byte file name, over the limit of {NAME_MAX}; choose a "
+                f"name of at most {min(longest, NAME_MAX)} bytes"
+            )
+
+
 def run(args: argparse.Namespace) -> int:
     """Record; 0 when a demo was kept, 1 when the session ended without one."""
     check_output_file(args.out)
+    _check_names_fit(args.out)
     kind, device = _device(args)
     if args.show and kind != "events":
         raise UserError("--show is for --device events:FILE (the live devices always show)")

@@ -229,6 +229,10 @@ def run(args: argparse.Namespace) -> int:
     if not is_main_process():
         return 0  # a torchrun rank other than 0: rank 0 writes the policy and reports
     policy.save(out / "final")
+    from oneact_gym._io import remove_stale_temps
+
+    for folder in (out, out / "best", out / "final", out / "checkpoints"):
+        remove_stale_temps(folder)  # what killed runs left in this output folder
     r = policy.train_result
     best = (
         f"best val/l1 {r.best_val_l1:.4f} at step {r.best_step}"
