@@ -33,6 +33,7 @@ from torch import Tensor
 from oneact_gym._version import __version__
 from oneact_gym.envs.spaces import is_batched_observation
 from oneact_gym.envs.spaces import observation_space as policy_space
+from oneact_gym.policies._policy_check import check_policy_record
 from oneact_gym.policies.act import ACTModel, kl_divergence, masked_l1
 from oneact_gym.policies.checkpoint import load_checkpoint
 from oneact_gym.policies.config import ACTConfig, make_config
@@ -42,8 +43,7 @@ from oneact_gym.policies.processor import ACTProcessor, ObservationError
 from oneact_gym.policies.serialization import (
     FORMAT_NAME,
     FORMAT_VERSION,
-    check_record,
-    read_policy_folder,
+    read_policy,
     resolve_saved,
     write_policy_folder,
 )
@@ -172,6 +172,8 @@ class ActionChunkPolicy:
         self.seed = int(seed)
         self.device = resolve_device(device)
         self.num_timesteps = 0
+        #: the SHA-256 of the weights file this policy was loaded from (``None``: not loaded)
+        self.weights_sha256: str | None = None
         self.train_result: TrainResult | None = None
         self.state_dim = int(observation_space["state"].shape[0])
         scene_space = observation_space.spaces.get("scene")
@@ -274,8 +276,7 @@ class ActionChunkPolicy:
     ) -> ActionChunkPolicy:
         """An untrained policy with the config, inputs and stats of a saved record (the weights
         come from a file afterwards, so no pretrained backbone is fetched)."""
-        check_record(record)
-        config = ACTConfig.from_dict(record["config"])
+        config = check_policy_record(record, "the policy record")
         io = record["io"]
         space = policy_space(
             scene_dim=int(io["scene_dim"]),
@@ -326,11 +327,11 @@ class ActionChunkPolicy:
             env: if given, checked with :meth:`check_env` (observation keys and shapes, and
                 that it runs the policy's task).
         """
-        record, weights = read_policy_folder(path)
-        policy = cls.from_record(record, device=device)
-        state = torch.load(weights, map_location=policy.device, weights_only=True)
-        policy.model.load_state_dict(state)
+        saved = read_policy(path)  # every key and tensor shape checked, nothing built yet
+        policy = cls.from_record(saved.record, device=device)
+        policy.model.load_state_dict(saved.state)
         policy.model.eval()
+        policy.weights_sha256 = saved.record.get("weights_sha256")
         if env is not None:
             policy.check_env(env)
         return policy

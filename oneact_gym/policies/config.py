@@ -28,6 +28,7 @@ __all__ = [
     "ACTConfig",
     "BACKBONES",
     "IMAGE_TOKENS",
+    "MAX_SIZES",
     "PRESETS",
     "PRESET_DEFAULT_STEPS",
     "PRESET_IMAGE_SIZE",
@@ -55,6 +56,24 @@ BACKBONES: dict[str, tuple[int, int]] = {
 #: as one token per camera (a linear map of its K (x, y) pairs, robomimic's low-data pooling).
 #: The transformer's cost grows with the token count: on a CPU ``camera`` is the cheap one.
 IMAGE_TOKENS = ("grid", "keypoints", "camera")
+
+
+#: the largest value of each size field (the paper preset's are 25 / 512 / 8 / 3200 / 4 / 1 / 4 /
+#: 32 / 8): a config beyond them (an edited ``policy.json``, a typo in ``--set``) is refused
+#: before anything is allocated
+MAX_SIZES: dict[str, int] = {
+    "chunk_size": 10_000,
+    "hidden_dim": 8192,
+    "n_heads": 256,
+    "dim_feedforward": 65_536,
+    "n_encoder_layers": 64,
+    "n_decoder_layers": 64,
+    "n_vae_encoder_layers": 64,
+    "latent_dim": 4096,
+    "batch_size": 1_000_000,
+    "n_keypoints": 4096,
+    "image_side": 4096,
+}
 
 
 def _check_real(name: str, value: Any) -> None:
@@ -160,6 +179,11 @@ class ACTConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            if value > MAX_SIZES[name]:
+                raise ValueError(
+                    f"{name}={value} is larger than the {MAX_SIZES[name]} this oneact-gym "
+                    f"builds (the network would not fit in memory): use at most {MAX_SIZES[name]}"
+                )
 
         for name in (
             "chunk_size",
@@ -217,6 +241,10 @@ class ACTConfig:
         if self.image_tokens not in IMAGE_TOKENS:
             raise ValueError(
                 f"image_tokens must be one of {list(IMAGE_TOKENS)}, got {self.image_tokens!r}"
+            )
+        if max(self.image_size) > MAX_SIZES["image_side"] or min(self.image_size) < 1:
+            raise ValueError(
+                f"image_size={self.image_size} must be 1..{MAX_SIZES['image_side']} pixels a side"
             )
         shift = self.random_shift
         if not isinstance(shift, int) or isinstance(shift, bool) or shift < 0:
