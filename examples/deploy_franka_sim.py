@@ -167,8 +167,11 @@ def main() -> None:
                     saved = train_quick_policy(args.task, args.demos, args.train_steps, Path(tmp))
                     policy = ActionChunkPolicy.load(saved, device="cpu", env=env)
                 what = f"policy trained {args.train_steps} steps on {args.demos} demos"
-            else:  # load checks the policy's spaces against the env's
-                policy = ActionChunkPolicy.load(args.policy, device="cpu", env=env)
+            else:  # load checks the policy's files, and its spaces against the env's
+                try:
+                    policy = ActionChunkPolicy.load(args.policy, device="cpu", env=env)
+                except (OSError, ValueError) as exc:  # one line naming the file and the fix
+                    p.exit(2, f"{p.prog}: error: {exc}\n")
                 what = f"policy {args.policy}"
             result = run_policy(env, policy, args.episodes, args.mode)
     where = "real robot" if args.config else "simulated backend"

@@ -25,6 +25,7 @@ from typing import Any
 
 from oneact_gym._io import atomic_write_text
 from oneact_gym.bench_cells import CellResult, aggregate, compare_paired
+from oneact_gym.policies.task_check import check_policy_inputs, trained_task
 from oneact_gym.stages import EvalEnvs, evaluate_variants
 
 __all__ = [
@@ -150,15 +151,9 @@ def run_policies(
 
 def _tasks(name: str, policy: Any, config: Any) -> tuple[str, ...]:
     """The bench tasks ``policy`` runs on: its training task, or every task (LeRobot's)."""
-    from oneact_gym.tasks import canonical_task_name
-
-    trained = getattr(policy, "task", None)
+    trained = trained_task(policy)
     if trained is None:
         return tuple(config.tasks)
-    try:
-        trained = canonical_task_name(trained)
-    except ValueError:
-        pass  # a task this process never registered: it is in no bench either
     if trained not in config.tasks:
         raise ValueError(
             f"--policy {name}: trained on task {trained!r}, which this bench does not run "
@@ -199,27 +194,11 @@ def _evaluate(
 
 def _check_inputs(name: str, task: str, policy: Any, envs: EvalEnvs) -> None:
     """Raise ``ValueError`` (one line) unless the task's observations fit what ``policy`` reads."""
-    env = envs.get()[0]
-    if hasattr(policy, "check_env"):  # ours: observation keys and shapes, and its task
-        try:
-            policy.check_env(env)
-        except ValueError as exc:
-            raise ValueError(f"--policy {name} on {task}: {exc}") from None
-        return
-    features = getattr(getattr(policy, "config", None), "input_features", {}) or {}
-    for feature, key in (
-        ("observation.state", "state"),
-        ("observation.environment_state", "scene"),
-    ):
-        if feature not in features or key not in env.observation_space.spaces:
-            continue
-        want = tuple(features[feature].shape)
-        have = tuple(env.observation_space[key].shape)
-        if want != have:
-            raise ValueError(
-                f"--policy {name}: reads {feature} of shape {want} but task {task!r} gives "
-                f"{key} of shape {have}: it was not trained on {task!r}; pick its task with --tasks"
-            )
+    try:
+        check_policy_inputs(policy, envs.get()[0])
+    except ValueError as exc:
+        fix = "" if hasattr(policy, "check_env") else "; pick its task with --tasks"
+        raise ValueError(f"--policy {name} on {task}: {exc}{fix}") from None
 
 
 # ---------------------------------------------------------------------- report

@@ -65,16 +65,29 @@ def load_chunk_policy(path: str, device: str) -> tuple[object, dict, str, str]:
         policy = LeRobotChunkPolicy(path, device="cpu" if device == "auto" else device)
         return policy, policy.env_kwargs(), policy.weights_key(), f"LeRobot {policy.config.type}"
     from oneact_gym.policies import ActionChunkPolicy
-    from oneact_gym.policies.serialization import resolve_saved
-    from oneact_gym.stages import weights_key
 
-    folder = resolve_saved(path)
-    ours = ActionChunkPolicy.load(folder, device=device)
+    ours = ActionChunkPolicy.load(path, device=device)
     cfg = ours.config
     kw: dict = {"obs_mode": "state"}
     if cfg.cameras:
         kw = {"obs_mode": "both" if cfg.use_scene else "pixels", "image_size": cfg.image_size}
-    return ours, kw, weights_key(folder), "oneact-gym ACT"
+    # the key of the weights loaded, not of what the folder holds by now
+    return ours, kw, str(ours.weights_sha256 or "")[:16], "oneact-gym ACT"
+
+
+def _check_fits(path: str, task: str, policy: object, envs: object) -> None:
+    """Refuse, on one line, a policy trained on another task or reading other inputs (the
+    checks of ``bench --policy``)."""
+    from oneact_gym.policies.task_check import check_policy_inputs, check_policy_task, trained_task
+
+    try:
+        check_policy_task(policy, task)
+    except ValueError as exc:
+        raise UserError(f"{path}: {exc}: evaluate it with --task {trained_task(policy)}") from None
+    try:
+        check_policy_inputs(policy, envs.get()[0])
+    except ValueError as exc:
+        raise UserError(f"{path} on --task {task}: {exc}") from None
 
 
 def _variants(text: str) -> dict[str, tuple[str, dict]]:
@@ -103,13 +116,14 @@ def run(args: argparse.Namespace) -> int:
 
     # the evaluation gain of run and bench (the envs' default is the recording gain)
     env_kwargs = {**env_kwargs, "k_pos": EVAL_K_POS}
-    print(f"{kind} from {args.policy} on {args.task} ({env_kwargs['obs_mode']} observations)")
     t0 = time.perf_counter()
 
     def report(name: str, result: object, cached: bool) -> None:
         print(f"  {name:>15}: {result.summary()}{' (cached)' if cached else ''}", flush=True)
 
     with EvalEnvs(args.task, min(args.envs, args.episodes), env_kwargs) as envs:
+        _check_fits(args.policy, args.task, policy, envs)
+        print(f"{kind} from {args.policy} on {args.task} ({env_kwargs['obs_mode']} observations)")
         evaluate_variants(
             policy,
             variants,
