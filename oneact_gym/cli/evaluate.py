@@ -63,6 +63,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _check_fits(path: str, task: str, policy: object, envs: object) -> None:
+    """Refuse, on one line, a policy trained on another task or reading other inputs (the
+    checks of ``bench --policy``)."""
+    from oneact_gym.policies.task_check import check_policy_inputs, check_policy_task, trained_task
+
+    try:
+        check_policy_task(policy, task)
+    except ValueError as exc:
+        raise UserError(f"{path}: {exc}: evaluate it with --task {trained_task(policy)}") from None
+    try:
+        check_policy_inputs(policy, envs.get()[0])
+    except ValueError as exc:
+        raise UserError(f"{path} on --task {task}: {exc}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Evaluate and print one line per mode (success rate, Wilson interval)."""
     check_input_dir(args.policy, "POLICY", "policy folder")
@@ -88,13 +103,14 @@ def run(args: argparse.Namespace) -> int:
 
     # the evaluation gain of run and bench (the envs' default is the recording gain)
     env_kwargs = {**env_kwargs, "k_pos": EVAL_K_POS}
-    print(f"{kind} from {args.policy} on {args.task} ({env_kwargs['obs_mode']} observations)")
     t0 = time.perf_counter()
 
     def report(name: str, result: object, cached: bool) -> None:
         print(f"  {name:>15}: {result.summary()}{' (cached)' if cached else ''}", flush=True)
 
     with EvalEnvs(args.task, min(args.envs, args.episodes), env_kwargs) as envs:
+        _check_fits(args.policy, args.task, policy, envs)
+        print(f"{kind} from {args.policy} on {args.task} ({env_kwargs['obs_mode']} observations)")
         evaluate_variants(
             policy,
             variants,

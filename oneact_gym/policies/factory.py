@@ -39,12 +39,11 @@ def load_chunk_policy(path: str | os.PathLike, device: str) -> tuple[Any, dict, 
         policy = LeRobotChunkPolicy(path, device="cpu" if device == "auto" else device)
         return policy, policy.env_kwargs(), policy.weights_key(), f"LeRobot {policy.config.type}"
     from oneact_gym.policies.action_chunk_policy import ActionChunkPolicy
-    from oneact_gym.policies.serialization import resolve_saved
 
-    folder = resolve_saved(path)
-    ours = ActionChunkPolicy.load(folder, device=device)
+    ours = ActionChunkPolicy.load(path, device=device)
     cfg = ours.config
     kw: dict = {"obs_mode": "state"}
     if cfg.cameras:
         kw = {"obs_mode": "both" if cfg.use_scene else "pixels", "image_size": cfg.image_size}
-    return ours, kw, weights_key(folder), "oneact-gym ACT"
+    # the key of the weights loaded, not of what the folder holds by now
+    return ours, kw, str(ours.weights_sha256 or "")[:16], "oneact-gym ACT"
