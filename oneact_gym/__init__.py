@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from oneact_gym._gl_preload import preload_triton_for_egl
 from oneact_gym._lazy import lazy_exports
 from oneact_gym._version import __version__
 from oneact_gym.tasks import register_envs
@@ -55,4 +56,5 @@ if TYPE_CHECKING:
 
 __getattr__, __dir__ = lazy_exports(__name__, _WHERE, __all__)
 
+preload_triton_for_egl()  # before gymnasium imports mujoco: see oneact_gym/_gl_preload.py
 register_envs()

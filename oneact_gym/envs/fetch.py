@@ -35,7 +35,8 @@ OpenGL backend ``MUJOCO_GL`` names when the first image is rendered, **EGL when 
 ``glfw`` a display. We do not write ``MUJOCO_GL`` into the process environment: child processes
 would inherit it, and with ``MUJOCO_GL=egl`` set, mujoco 2.3.x (the gymnasium 0.29 venv) loads
 Mesa's EGL -- and its LLVM -- inside ``import gymnasium``, after which torch's triton import
-segfaults (measured; see :func:`~oneact_gym.envs.mujoco_render._load_triton_before_gl`).
+segfaults (measured; see :func:`~oneact_gym.envs.mujoco_render._load_triton_before_gl`), unless
+:mod:`oneact_gym` was imported first (it loads triton first then: :mod:`oneact_gym._gl_preload`).
 
 Versions: gymnasium-robotics 1.4.x (gymnasium >= 1.2) needs mujoco < 3.12 (from 3.12 on its
 Fetch reset fails in ``set_joint_qpos``); in a gymnasium 0.29 venv pip resolves
