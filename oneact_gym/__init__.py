@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from oneact_gym import _moved
+from oneact_gym._gl_preload import preload_triton_for_egl
 from oneact_gym._lazy import lazy_exports
 from oneact_gym._version import __version__
 from oneact_gym.tasks import register_envs
@@ -48,7 +49,7 @@ if TYPE_CHECKING:
     from oneact_gym.demo.value import Demonstration, bundled_demo
     from oneact_gym.envs.franka import FrankaEnv
     from oneact_gym.envs.protocol import check_task_env
-    from oneact_gym.evaluation import evaluate_success
+    from oneact_gym.evaluation.rollouts import evaluate_success
     from oneact_gym.execution.ensembler import TemporalEnsembler
     from oneact_gym.policies import ActionChunkPolicy
     from oneact_gym.tasks import TaskSpec, register_task
@@ -58,4 +59,5 @@ if TYPE_CHECKING:
 __getattr__, __dir__ = lazy_exports(__name__, _WHERE, __all__)
 
 _moved.install()  # the import paths of earlier releases, with a DeprecationWarning
+preload_triton_for_egl()  # before gymnasium imports mujoco: see oneact_gym/_gl_preload.py
 register_envs()
