@@ -99,10 +99,9 @@ def run(args: argparse.Namespace) -> int:
     if weak_modes:
         check_input_dir(args.weak_policy, "--weak-policy", "policy folder")
         weak, _, weak_weights, _ = load_chunk_policy(args.weak_policy, args.device)
-    from oneact_gym.envs.controller import EVAL_K_POS
+    from oneact_gym.evaluation.envs import eval_env_kwargs
 
-    # the evaluation gain of run and bench (the envs' default is the recording gain)
-    env_kwargs = {**env_kwargs, "k_pos": EVAL_K_POS}
+    env_kwargs = eval_env_kwargs(**env_kwargs)  # the settings of run and bench
     t0 = time.perf_counter()
 
     def report(name: str, result: object, cached: bool) -> None:

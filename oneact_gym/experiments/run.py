@@ -41,6 +41,7 @@ from oneact_gym.experiments.stages import (
     ensure_dataset,
     ensure_policy,
     evaluate_variants,
+    make_augmenter,
     read_json,
     weights_key,
     write_json,
@@ -192,10 +193,9 @@ class RunConfig:
 
     def env_kwargs(self) -> dict[str, Any]:
         """``gym.make`` keyword arguments of the evaluation env."""
-        kw: dict[str, Any] = {"obs_mode": self.obs, "k_pos": self.k_pos}
-        if self.obs != "state":
-            kw["image_size"] = self.image_size
-        return kw
+        from oneact_gym.evaluation.envs import eval_env_kwargs
+
+        return eval_env_kwargs(self.obs, self.image_size, self.k_pos)
 
 
 def _check_ints(obj: Any, *, minimum: int, names: Sequence[str]) -> None:
@@ -275,7 +275,7 @@ def _mode_table(results: Mapping[str, Any]) -> tuple[str, str]:
 
 
 # ---------------------------------------------------------------------- the stages
-def _augment(cfg: RunConfig, out: Path, stages: dict[str, Any]) -> Path:
+def _augment(cfg: RunConfig, out: Path, stages: dict[str, Any], augmenter: Any) -> Path:
     data_dir = out / "data"
     _log(f"[1/4] augment: {cfg.n_demos} {cfg.task} demos -> {data_dir}", cfg.verbose)
     info = ensure_dataset(
@@ -288,6 +288,7 @@ def _augment(cfg: RunConfig, out: Path, stages: dict[str, Any]) -> Path:
         seed=cfg.seed,
         workers=cfg.workers,
         progress_bar=cfg.progress_bar,
+        augmenter=augmenter,
     )
     if not info["skipped"]:
         stages["augment_s"] = info["wall_time_s"]
@@ -461,20 +462,23 @@ def run_pipeline(config: RunConfig) -> dict[str, Any]:
     t0 = time.perf_counter()
     cfg = config
     out = Path(cfg.out)
-    # before anything is written: config.json must never describe data that was not made
-    check_dataset(
-        cfg.task, out / "data", demo=cfg.demo, obs=cfg.obs, image_size=cfg.image_size, seed=cfg.seed
-    )
-    model, trained = cfg.model_config(), (out / "model" / "policy.json").is_file()
-    if model.cameras and model.pretrained_backbone and not trained:
-        from oneact_gym.policies.act import check_pretrained_weights
+    # one augmenter checks the folder and fills it (the env and the demo are built once)
+    aug = make_augmenter(cfg.task, cfg.demo, cfg.obs, int(cfg.image_size))
+    try:
+        # before anything is written: config.json must never describe data that was not made
+        check_dataset(cfg.task, out / "data", demo=cfg.demo, obs=cfg.obs,
+                      image_size=cfg.image_size, seed=cfg.seed, augmenter=aug)  # fmt: skip
+        model, trained = cfg.model_config(), (out / "model" / "policy.json").is_file()
+        if model.cameras and model.pretrained_backbone and not trained:
+            from oneact_gym.policies.act import check_pretrained_weights
 
-        check_pretrained_weights()  # offline: fail now, not after the augmentation
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "config.json", _config_dict(cfg))
-    stages: dict[str, Any] = read_json(out / "stages.json") or {}
-
-    data_dir = _augment(cfg, out, stages)
+            check_pretrained_weights()  # offline: fail now, not after the augmentation
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "config.json", _config_dict(cfg))
+        stages: dict[str, Any] = read_json(out / "stages.json") or {}
+        data_dir = _augment(cfg, out, stages, aug)
+    finally:
+        aug.close()
     write_json(out / "dataset_meta.json", read_meta(data_dir))
     write_json(out / "stages.json", stages)
     policy, trained_steps, dataset = _train(cfg, out, data_dir, stages)

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from oneact_gym._io import atomic_write_text
+from oneact_gym.evaluation.envs import EvalEnvs
 from oneact_gym.policies.devices import check_device
 from oneact_gym.policies.factory import weights_key
 from oneact_gym.tasks import EVAL_SEED, TASKS
@@ -32,6 +33,7 @@ from oneact_gym.tasks import EVAL_SEED, TASKS
 __all__ = [
     "EvalEnvs",
     "check_dataset",
+    "make_augmenter",
     "check_device",
     "ensure_dataset",
     "ensure_policy",
@@ -79,8 +81,12 @@ def _demonstration(task: str, demo: str | os.PathLike | None) -> Any:
     return d
 
 
-def _augmenter(task: str, demo: str | os.PathLike | None, obs: str, image_size: int) -> Any:
-    """The augmentation wrapper ``run`` / ``bench`` record a dataset with (pixels -> both)."""
+def make_augmenter(
+    task: str, demo: str | os.PathLike | None = None, obs: str = "state", image_size: int = 96
+) -> Any:
+    """The augmentation wrapper ``run`` / ``bench`` record a dataset with (pixels -> both); the
+    caller closes it. Build it once and hand it to :func:`check_dataset` and
+    :func:`ensure_dataset`."""
     import gymnasium as gym
 
     from oneact_gym.wrappers.demo_augmentation import DemoAugmentationEnv
@@ -114,18 +120,21 @@ def check_dataset(
     obs: str = "state",
     image_size: int = 96,
     seed: int = 0,
+    augmenter: Any = None,
 ) -> None:
     """Refuse a dataset folder that :func:`ensure_dataset` with these arguments could not reuse.
 
     A missing or empty folder passes. Raises ``DatasetError`` (one line: the setting that
     differs and the fix) when ``out_dir`` was made for another task, observation mode,
-    cameras, image size, seed or demonstration.
+    cameras, image size, seed or demonstration. ``augmenter``: the one of
+    :func:`make_augmenter` to use (left open), else one is built and closed here.
     """
-    aug = _augmenter(task, demo, obs, image_size)
+    aug = augmenter if augmenter is not None else make_augmenter(task, demo, obs, image_size)
     try:
         _check_matches(aug, Path(out_dir), seed)
     finally:
-        aug.close()
+        if augmenter is None:
+            aug.close()
 
 
 def ensure_dataset(
@@ -139,6 +148,7 @@ def ensure_dataset(
     seed: int = 0,
     workers: int = 1,
     progress_bar: bool = True,
+    augmenter: Any = None,
 ) -> dict[str, Any]:
     """Make sure ``out_dir`` holds at least ``n_demos`` valid episodes of ``task``.
 
@@ -146,6 +156,9 @@ def ensure_dataset(
     skips the augmentation when the folder already holds ``n_demos`` valid episodes; otherwise
     tops it up (the augmenter resumes after the last complete episode and redoes a truncated
     one). ``obs="pixels"`` records both the state and the cameras (``obs_mode="both"``).
+
+    ``augmenter``: the one of :func:`make_augmenter` to use (left open), else one is built and
+    closed here.
 
     Returns:
         ``{"n_episodes", "skipped", "wall_time_s", "summary"}`` (seconds).
@@ -158,7 +171,7 @@ def ensure_dataset(
 
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
-    aug = _augmenter(task, demo, obs, image_size)
+    aug = augmenter if augmenter is not None else make_augmenter(task, demo, obs, image_size)
     try:
         _check_matches(aug, out_dir, seed)
         if (out_dir / "meta.json").is_file():
@@ -169,7 +182,8 @@ def ensure_dataset(
             n_demos, out_dir, seed=seed, workers=workers, progress_bar=progress_bar
         )
     finally:
-        aug.close()
+        if augmenter is None:
+            aug.close()
     if report.n_episodes < n_demos:
         raise RuntimeError(
             f"augmentation kept only {report.n_episodes} of {n_demos} episodes after "
@@ -323,50 +337,6 @@ def evaluate_cached(
     result = evaluate()
     write_json(cache_path, {"key": k, "settings": dict(settings), "result": result.to_dict()})
     return result, False
-
-
-class EvalEnvs:
-    """The evaluation envs of one task, built on first use and shared by every variant and
-    model evaluated on them (building a PyBullet env costs ~0.5 s, more than a short
-    evaluation). Use as a context manager, or call :meth:`close`.
-
-    Args:
-        task: a registered task name (the envs are ``gym.make(TASKS[task].env_id, ...)``).
-        n_envs: envs stepped in lockstep.
-        env_kwargs: their ``gym.make`` keyword arguments (``terminate_on_success=True`` is
-            added: an episode ends at its first success).
-    """
-
-    def __init__(self, task: str, n_envs: int, env_kwargs: Mapping[str, Any]) -> None:
-        if task not in TASKS:
-            raise ValueError(f"task {task!r} is not registered; use one of {list(TASKS)}")
-        if n_envs < 1:
-            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
-        self.task = task
-        self.n_envs = int(n_envs)
-        self.env_kwargs = dict(env_kwargs)
-        self._envs: list[Any] = []
-
-    def get(self) -> list[Any]:
-        """The envs (built on the first call)."""
-        if not self._envs:
-            import gymnasium as gym
-
-            kw = {"terminate_on_success": True, **self.env_kwargs}
-            self._envs = [gym.make(TASKS[self.task].env_id, **kw) for _ in range(self.n_envs)]
-        return self._envs
-
-    def close(self) -> None:
-        """Close the envs built so far."""
-        for e in self._envs:
-            e.close()
-        self._envs = []
-
-    def __enter__(self) -> EvalEnvs:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
 
 
 def evaluate_variants(

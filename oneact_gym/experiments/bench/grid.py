@@ -228,12 +228,9 @@ class BenchConfig:
 
     def env_kwargs(self) -> dict[str, Any]:
         """Evaluation env keyword arguments (published evaluation gain K_pos 20)."""
-        from oneact_gym.envs.controller import EVAL_K_POS
+        from oneact_gym.evaluation.envs import eval_env_kwargs
 
-        kw: dict[str, Any] = {"obs_mode": self.obs, "k_pos": EVAL_K_POS}
-        if self.obs != "state":
-            kw["image_size"] = self.image_size
-        return kw
+        return eval_env_kwargs(self.obs, self.image_size)
 
 
 def _is_int(value: Any, minimum: int) -> bool:

@@ -116,9 +116,9 @@ def load_policies(config: Any, policies: Sequence[tuple[str, str]]) -> list[Load
 
 def _env_kwargs(p: LoadedPolicy) -> dict[str, Any]:
     """The grid's env settings (published evaluation gain) with the inputs ``p`` reads."""
-    from oneact_gym.envs.controller import EVAL_K_POS
+    from oneact_gym.evaluation.envs import eval_env_kwargs
 
-    return {**p.env_kwargs, "k_pos": EVAL_K_POS}
+    return eval_env_kwargs(**p.env_kwargs)
 
 
 def run_policies(
