@@ -17,8 +17,16 @@ from typing import Any
 
 import numpy as np
 
+from oneact_gym._inputs import read_text
+from oneact_gym.envs._config_checks import (
+    PANDA_JOINT_HIGH,
+    PANDA_JOINT_LOW,
+    PANDA_REACH_M,
+    check_number,
+    check_vector,
+)
 from oneact_gym.envs.backends.protocols import CameraBackend, RobotBackend
-from oneact_gym.envs.backends.safety import SafetyLimits
+from oneact_gym.envs.backends.safety import HARD_HIGH, SafetyLimits
 from oneact_gym.envs.controller import DEFAULT_K_GRIP, DEFAULT_K_POS
 from oneact_gym.envs.spaces import OBS_MODES
 from oneact_gym.tasks import TASKS
@@ -35,13 +43,6 @@ __all__ = [
 ]
 
 
-def _tuple_of_floats(name: str, value: Any, n: int) -> tuple[float, ...]:
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be {n} finite numbers, got {value!r}")
-    return tuple(float(v) for v in arr)
-
-
 def positive_float(name: str, value: Any) -> float:
     """``value`` as a float, or ``ValueError`` naming ``name`` if it is not a finite number > 0."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
@@ -52,6 +53,20 @@ def positive_float(name: str, value: Any) -> float:
 
 
 _ROBOT_BACKENDS = ("panda_py", "simulated")
+#: [robot] number -> (low, high, low_open, unit and why): the range each gain may take
+_ROBOT_RANGES: dict[str, tuple[float, float, bool, str]] = {
+    "translational_stiffness": (0.0, 3000.0, True, "N/m (libfranka's stable range)"),
+    "rotational_stiffness": (0.0, 300.0, True, "Nm/rad (libfranka's stable range)"),
+    "damping_ratio": (0.0, 2.0, True, ""),
+    "nullspace_stiffness": (0.0, 100.0, False, "Nm/rad"),
+    "filter_coeff": (0.0, 1.0, True, "(1 = no filter)"),
+    "gripper_speed": (0.0, 0.2, True, "m/s"),
+    "gripper_force": (0.0, 140.0, True, "N (the Franka Hand's peak force)"),
+    "grasp_below_m": (0.0, 0.08, True, "m (the Franka Hand's opening)"),
+    "home_speed": (0.0, 1.0, True, "(a speed factor)"),
+}
+#: how far from the table centre the robot base may be configured [m], per axis
+_BASE_RANGE_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -95,44 +110,39 @@ class RobotConfig:
     realtime: bool = True
 
     def __post_init__(self) -> None:
-        if self.backend not in _ROBOT_BACKENDS:
+        if not isinstance(self.backend, str) or self.backend not in _ROBOT_BACKENDS:
             raise ValueError(
                 f"robot.backend must be one of {_ROBOT_BACKENDS}, got {self.backend!r}"
             )
+        if self.ip is not None and not isinstance(self.ip, str):
+            raise ValueError(f'robot.ip must be a string such as "172.16.0.2", got {self.ip!r}')
         if self.backend == "panda_py" and not self.ip:
             raise ValueError('robot.ip is required for backend "panda_py" (e.g. "172.16.0.2")')
-        object.__setattr__(
-            self, "home_joints", _tuple_of_floats("robot.home_joints", self.home_joints, 7)
-        )
-        q = _tuple_of_floats("robot.orientation_xyzw", self.orientation_xyzw, 4)
+        joints = check_vector(
+            "robot.home_joints", self.home_joints, 7, PANDA_JOINT_LOW, PANDA_JOINT_HIGH,
+            unit="rad", limit_name="the Panda's joint limit",
+        )  # fmt: skip
+        object.__setattr__(self, "home_joints", joints)
+        q = check_vector("robot.orientation_xyzw", self.orientation_xyzw, 4)
         if np.linalg.norm(q) < 1e-6:
             raise ValueError("robot.orientation_xyzw must be a non-zero quaternion [x, y, z, w]")
         object.__setattr__(self, "orientation_xyzw", q)
-        object.__setattr__(
-            self, "base_in_world", _tuple_of_floats("robot.base_in_world", self.base_in_world, 3)
-        )
-        for name in (
-            "translational_stiffness",
-            "rotational_stiffness",
-            "damping_ratio",
-            "gripper_speed",
-            "gripper_force",
-            "grasp_below_m",
-        ):
-            object.__setattr__(self, name, positive_float(f"robot.{name}", getattr(self, name)))
-        if self.translational_stiffness > 3000 or self.rotational_stiffness > 300:
-            raise ValueError(
-                "robot.translational_stiffness must be <= 3000 N/m and rotational_stiffness "
-                "<= 300 Nm/rad (libfranka's stable range)"
+        base = check_vector(
+            "robot.base_in_world", self.base_in_world, 3, -_BASE_RANGE_M, _BASE_RANGE_M,
+            unit="m", limit_name="the base's offset from the table centre",
+        )  # fmt: skip
+        object.__setattr__(self, "base_in_world", base)
+        for name, (low, high, low_open, unit) in _ROBOT_RANGES.items():
+            value = check_number(
+                f"robot.{name}", getattr(self, name), low, high, unit=unit, low_open=low_open
             )
-        if not 0 < self.filter_coeff <= 1:
-            raise ValueError(f"robot.filter_coeff must be in (0, 1], got {self.filter_coeff}")
-        if not 0 < self.home_speed <= 1:
-            raise ValueError(f"robot.home_speed must be in (0, 1], got {self.home_speed}")
-        if self.sim_mode not in ("physics", "kinematic"):
+            object.__setattr__(self, name, value)
+        if not isinstance(self.sim_mode, str) or self.sim_mode not in ("physics", "kinematic"):
             raise ValueError(
                 f'robot.sim_mode must be "physics" or "kinematic", got {self.sim_mode!r}'
             )
+        if not isinstance(self.realtime, (bool, np.bool_)):
+            raise ValueError(f"robot.realtime must be true or false, got {self.realtime!r}")
 
 
 @dataclass(frozen=True)
@@ -159,29 +169,34 @@ class ControlConfig:
     max_episode_steps: int | None = None
 
     def __post_init__(self) -> None:
-        for name in ("rate_hz", "k_pos", "k_grip", "stale_timeout_s"):
-            object.__setattr__(self, name, positive_float(f"control.{name}", getattr(self, name)))
-        if self.rate_hz > 200:
-            raise ValueError(f"control.rate_hz must be <= 200 Hz, got {self.rate_hz}")
-        if self.overrun_limit_s is not None:
-            object.__setattr__(
-                self,
-                "overrun_limit_s",
-                positive_float("control.overrun_limit_s", self.overrun_limit_s),
+        ranges = {
+            "rate_hz": (1.0, 200.0, False, "Hz"),
+            "k_pos": (0.0, 100.0, True, "1/m"),
+            "k_grip": (0.0, 100.0, True, "1/m"),
+            "stale_timeout_s": (0.0, 2.0, True, "s"),
+            "overrun_limit_s": (0.0, 1.0, True, "s"),
+        }
+        for name, (low, high, low_open, unit) in ranges.items():
+            value = getattr(self, name)
+            if value is None and name == "overrun_limit_s":
+                continue
+            value = positive_float(f"control.{name}", value)
+            value = check_number(
+                f"control.{name}", value, low, high, unit=unit, low_open=low_open
             )
+            object.__setattr__(self, name, value)
         if isinstance(self.max_recoveries, bool) or not isinstance(self.max_recoveries, int):
             raise ValueError(
                 f"control.max_recoveries must be an integer, got {self.max_recoveries!r}"
             )
         if not 0 <= self.max_recoveries <= 10:
             raise ValueError(f"control.max_recoveries must be in 0..10, got {self.max_recoveries}")
-        if self.max_episode_steps is not None and (
-            not isinstance(self.max_episode_steps, int) or self.max_episode_steps < 1
-        ):
-            raise ValueError(
-                "control.max_episode_steps must be a positive integer, got "
-                f"{self.max_episode_steps!r}"
-            )
+        if self.max_episode_steps is not None:
+            steps = check_number(
+                "control.max_episode_steps", self.max_episode_steps, 1, 100_000, unit="ticks",
+                integer=True,
+            )  # fmt: skip
+            object.__setattr__(self, "max_episode_steps", steps)
 
 
 _CAMERA_TYPES = ("realsense", "opencv", "simulated")
@@ -211,8 +226,8 @@ class CameraConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise ValueError("cameras.name must be a non-empty string")
-        if self.type not in _CAMERA_TYPES:
+            raise ValueError(f"cameras.name must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.type, str) or self.type not in _CAMERA_TYPES:
             raise ValueError(
                 f"cameras[{self.name!r}].type must be one of {_CAMERA_TYPES}, got {self.type!r}"
             )
@@ -222,13 +237,29 @@ class CameraConfig:
                 "(list them with rs-enumerate-devices)"
             )
         if self.serial is not None:
+            if isinstance(self.serial, bool) or not isinstance(self.serial, (str, int)):
+                raise ValueError(
+                    f'cameras[{self.name!r}].serial must be a string such as "000000000001", '
+                    f"got {self.serial!r}"
+                )
             object.__setattr__(self, "serial", str(self.serial))
         if self.type == "opencv" and self.device is None:
             raise ValueError(f"cameras[{self.name!r}].device is required for an OpenCV camera")
-        for key in ("width", "height", "fps"):
-            v = getattr(self, key)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"cameras[{self.name!r}].{key} must be an integer >= 0, got {v!r}")
+        device = self.device
+        index = isinstance(device, int) and not isinstance(device, bool) and device >= 0
+        if device is not None and not (index or (isinstance(device, str) and device)):
+            raise ValueError(
+                f"cameras[{self.name!r}].device must be a device index >= 0 or a URL string, "
+                f"got {self.device!r}"
+            )
+        # OpenCV keeps the device's own size / rate for 0; the others need a real one
+        low, note = (0, ", 0 keeps the device default") if self.type == "opencv" else (1, "")
+        for key, high, unit in (("width", 8192, "px"), ("height", 8192, "px"), ("fps", 1000, "/s")):
+            value = check_number(
+                f"cameras[{self.name!r}].{key}", getattr(self, key), low, high,
+                unit=unit + note, integer=True,
+            )  # fmt: skip
+            object.__setattr__(self, key, value)
 
 
 @dataclass(frozen=True)
@@ -256,9 +287,12 @@ class TaskConfig:
             raise ValueError(f"task.image_size must be an integer, got {self.image_size!r}")
         if not 16 <= self.image_size <= 1024:
             raise ValueError(f"task.image_size must be in 16..1024 px, got {self.image_size}")
-        object.__setattr__(
-            self, "scene_range_m", positive_float("task.scene_range_m", self.scene_range_m)
+        scene_range = positive_float("task.scene_range_m", self.scene_range_m)
+        half = float(min(HARD_HIGH[:2]))
+        scene_range = check_number(
+            "task.scene_range_m", scene_range, 0.0, half, unit="m (the hard box)", low_open=True
         )
+        object.__setattr__(self, "scene_range_m", scene_range)
 
 
 _SECTIONS = {
@@ -296,6 +330,16 @@ class FrankaConfig:
     cameras: tuple[CameraConfig, ...] = ()
 
     def __post_init__(self) -> None:
+        for key, cls in (*_SECTIONS.items(),):
+            if not isinstance(getattr(self, key), cls):
+                raise ValueError(f"{key} must be a {cls.__name__}, got {getattr(self, key)!r}")
+        cams = self.cameras
+        if not isinstance(cams, (list, tuple)) or not all(
+            isinstance(c, CameraConfig) for c in cams
+        ):
+            raise ValueError(f"cameras must be a sequence of CameraConfig, got {cams!r}")
+        object.__setattr__(self, "cameras", tuple(cams))
+        self._check_reach()
         names = [c.name for c in self.cameras]
         if len(set(names)) != len(names):
             raise ValueError(f"cameras: a name is used twice: {names}")
@@ -304,6 +348,17 @@ class FrankaConfig:
         if self.task.obs_mode != "state" and not self.cameras:
             raise ValueError(
                 f"task.obs_mode = {self.task.obs_mode!r} needs at least one [[cameras]] entry"
+            )
+
+    def _check_reach(self) -> None:
+        """The safety box's centre must be within the Panda's reach of the configured base."""
+        centre = (np.asarray(self.safety.low) + np.asarray(self.safety.high)) / 2
+        distance = float(np.linalg.norm(centre - np.asarray(self.robot.base_in_world)))
+        if distance > PANDA_REACH_M:
+            raise ValueError(
+                f"robot.base_in_world = {list(self.robot.base_in_world)} m is "
+                f"{distance:.2f} m from the safety box's centre, beyond the Panda's reach "
+                f"{PANDA_REACH_M} m: set it to where the base really is (task frame)"
             )
 
     @classmethod
@@ -350,7 +405,7 @@ def load_config(path: str | os.PathLike) -> FrankaConfig:
         raise FileNotFoundError(f"{path}: no such config file")
     toml = _tomllib()
     try:
-        data = toml.loads(path.read_text())
+        data = toml.loads(read_text(path, "hardware config file"))
     except toml.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML ({exc})") from None
     return FrankaConfig.from_dict(data, source=str(path))

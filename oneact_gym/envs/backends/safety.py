@@ -64,10 +64,24 @@ class SafetyViolation(RuntimeError):
 
 
 def _vec3(name: str, value) -> tuple[float, float, float]:
+    if isinstance(value, (list, tuple)) and not all(_is_number(v) for v in value):
+        raise ValueError(f"safety.{name} must be three finite numbers [x, y, z] in metres")
     arr = np.asarray(value, dtype=np.float64).reshape(-1)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"safety.{name} must be three finite numbers [x, y, z] in metres")
     return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+def _is_number(value) -> bool:
+    """A real number; a bool (TOML ``true``) or a string is not one."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+#: Largest ``max_lead_m`` any configuration may use [m] (a blocked arm's impedance force grows
+#: with the lead: 0.2 m at 600 N/m is 120 N).
+HARD_MAX_LEAD_M = 0.2
 
 
 @dataclass(frozen=True)
@@ -110,7 +124,7 @@ class SafetyLimits:
                 )
         for name in ("z_floor_m", "gripper_min_m", "gripper_max_m", "max_step_m", "max_lead_m"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not np.isfinite(value):
+            if not _is_number(value) or not np.isfinite(value):
                 raise ValueError(f"safety.{name} must be a finite number, got {value!r}")
             object.__setattr__(self, name, float(value))
         if self.z_floor_m < 0:
@@ -126,6 +140,10 @@ class SafetyLimits:
             )
         if not self.max_step_m > 0:
             raise ValueError(f"safety.max_step_m must be > 0 m, got {self.max_step_m}")
+        if self.max_lead_m > HARD_MAX_LEAD_M:
+            raise ValueError(
+                f"safety.max_lead_m must be <= {HARD_MAX_LEAD_M} m, got {self.max_lead_m}"
+            )
         if not self.max_lead_m >= self.max_step_m:
             raise ValueError(
                 f"safety.max_lead_m = {self.max_lead_m} m must be >= max_step_m = "
