@@ -54,7 +54,7 @@ def read_json(path: str | os.PathLike) -> Any:
     """The JSON value in ``path``, or ``None`` when the file is missing or unreadable."""
     try:
         return json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
 
 

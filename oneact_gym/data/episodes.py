@@ -34,6 +34,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from oneact_gym._inputs import InputFileError, read_text
 from oneact_gym._io import atomic_write
 
 __all__ = [
@@ -291,7 +292,9 @@ def read_meta(directory: str | os.PathLike) -> dict[str, Any]:
     if not path.exists():
         raise DatasetError(f"{path}: missing (is {directory} a oneact-gym dataset folder?)")
     try:
-        return json.loads(path.read_text())
+        return json.loads(read_text(path, "dataset meta.json"))
+    except InputFileError as exc:
+        raise DatasetError(str(exc)) from None
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: not valid JSON ({exc})") from exc
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 
+from oneact_gym._inputs import read_text
 from oneact_gym._io import atomic_write, atomic_write_text
 
 __all__ = [
@@ -112,7 +113,7 @@ def read_policy_folder(path: str | os.PathLike) -> tuple[dict[str, Any], Path]:
     """
     folder = resolve_saved(path)
     try:
-        record = json.loads((folder / CONFIG_FILE).read_text())
+        record = json.loads(read_text(folder / CONFIG_FILE, "saved policy's policy.json"))
     except json.JSONDecodeError as exc:
         raise ValueError(f"{folder / CONFIG_FILE}: not valid JSON ({exc})") from exc
     weights = folder / WEIGHTS_FILE

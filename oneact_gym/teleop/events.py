@@ -23,6 +23,7 @@ period while the session waits for keep / discard after the check replay.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -31,11 +32,14 @@ from typing import Any
 
 import numpy as np
 
+from oneact_gym._inputs import read_text
 from oneact_gym._io import atomic_write_text
 
 __all__ = [
     "BUTTONS",
     "EVENTS_VERSION",
+    "MAX_TICK",
+    "MAX_WAIT_S",
     "DeviceEvent",
     "EventLog",
     "EventsDevice",
@@ -56,6 +60,13 @@ BUTTONS: dict[str, str] = {
     "quit": "leave without saving",
 }
 _KINDS = ("move", "pose", "button")
+#: The longest a session waits for the next event of a stream [s]: a later event (a ``finish``
+#: at tick 1e9) would keep the session recording or waiting for days, so it is refused.
+MAX_WAIT_S = 3600.0
+#: The largest tick an events file may hold (111 h at 25 Hz).
+MAX_TICK = 10_000_000
+#: The control period [s] assumed when the header has none (every bundled task's).
+_DEFAULT_PERIOD_S = 0.04
 
 
 @dataclass(frozen=True)
@@ -119,7 +130,7 @@ def read_events(path: str | os.PathLike) -> tuple[dict[str, Any], list[DeviceEve
         ValueError: not an events file, or a bad line (its number is named).
     """
     path = Path(path)
-    lines = path.read_text(encoding="utf-8").splitlines()
+    lines = read_text(path, "events file").splitlines()
     if not lines:
         raise ValueError(f"{path}: empty events file; record one with oneact-gym record")
     try:
@@ -131,18 +142,52 @@ def read_events(path: str | os.PathLike) -> tuple[dict[str, Any], list[DeviceEve
             f"{path}:1: the first line must be the header "
             f'{{"oneact_events": {EVENTS_VERSION}, ...}}; is it an events file?'
         )
-    events = []
+    period = _check_header(path, header)
+    max_gap = math.ceil(MAX_WAIT_S / period)
+    events: list[DeviceEvent] = []
     for i, line in enumerate(lines[1:], start=2):
         if not line.strip():
             continue
         try:
-            events.append(DeviceEvent.from_json(json.loads(line)))
+            event = DeviceEvent.from_json(json.loads(line))
         except (json.JSONDecodeError, ValueError, TypeError) as exc:
             raise ValueError(f"{path}:{i}: {exc}") from exc
+        previous = events[-1].tick if events else 0
+        if event.tick > MAX_TICK or event.tick - previous > max_gap:
+            raise ValueError(
+                f"{path}:{i}: tick {event.tick} comes {event.tick - previous} ticks after the "
+                f"previous event; a session waits at most {MAX_WAIT_S:g} s ({max_gap} ticks of "
+                f"{period:g} s) for the next one and ends by tick {MAX_TICK}: fix the tick"
+            )
+        events.append(event)
     ticks = [e.tick for e in events]
     if ticks != sorted(ticks):
         raise ValueError(f"{path}: events are not in tick order")
     return header, events
+
+
+def _check_header(path: Path, header: dict[str, Any]) -> float:
+    """Check the header's seed, task and control period (one line naming the file and the
+    key); returns the control period [s]."""
+    seed = header.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**64:
+        raise ValueError(
+            f"{path}:1: header seed must be an integer in [0, 2**64), got {seed!r}: fix the "
+            "header"
+        )
+    task = header.get("task")
+    if task is not None and not isinstance(task, str):
+        raise ValueError(f"{path}:1: header task must be a task name, got {task!r}")
+    period = header.get("control_period_s", _DEFAULT_PERIOD_S)
+    if (
+        isinstance(period, bool)
+        or not isinstance(period, (int, float))
+        or not (math.isfinite(period) and 0 < period <= 1)
+    ):
+        raise ValueError(
+            f"{path}:1: header control_period_s must be a number in (0, 1] s, got {period!r}"
+        )
+    return float(period)
 
 
 class EventLog:
