@@ -35,7 +35,12 @@ from typing import Any
 import h5py
 import numpy as np
 
+<<<<<<< HEAD
 from oneact_gym._io import atomic_write, hdf5_in_memory
+=======
+from oneact_gym._inputs import InputFileError, read_text
+from oneact_gym._io import atomic_write
+>>>>>>> rel-d
 
 __all__ = [
     "CHECKSUM_ATTR",
@@ -342,7 +347,9 @@ def read_meta(directory: str | os.PathLike) -> dict[str, Any]:
     if not path.exists():
         raise DatasetError(f"{path}: missing (is {directory} a oneact-gym dataset folder?)")
     try:
-        return json.loads(path.read_text())
+        return json.loads(read_text(path, "dataset meta.json"))
+    except InputFileError as exc:
+        raise DatasetError(str(exc)) from None
     except json.JSONDecodeError as exc:
         raise DatasetError(f"{path}: not valid JSON ({exc})") from exc
 

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from oneact_gym._io import atomic_write_text
-from oneact_gym.evaluation.envs import EvalEnvs
+from oneact_gym.evaluation.rollouts.envs import EvalEnvs
 from oneact_gym.policies.devices import check_device
 from oneact_gym.policies.factory import weights_key
 from oneact_gym.tasks import EVAL_SEED, TASKS
@@ -57,7 +57,7 @@ def read_json(path: str | os.PathLike) -> Any:
     """The JSON value in ``path``, or ``None`` when the file is missing or unreadable."""
     try:
         return json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
 
 
@@ -324,7 +324,7 @@ def evaluate_cached(
     The file holds ``{"key": settings_hash(settings), "settings", "result"}``. Returns
     ``(EvalResult, from_cache)``.
     """
-    from oneact_gym.evaluation import EvalResult
+    from oneact_gym.evaluation.rollouts import EvalResult
 
     cache_path = Path(cache_path)
     k = settings_hash(settings)
@@ -386,7 +386,7 @@ def evaluate_variants(
     Returns:
         name -> :class:`~oneact_gym.evaluation.rollouts.EvalResult`, in the order of ``variants``.
     """
-    from oneact_gym.evaluation import evaluate_success, log_to_tensorboard
+    from oneact_gym.evaluation.rollouts import evaluate_success, log_to_tensorboard
     from oneact_gym.execution.registry import get_mode, make_executor
 
     if videos > 0 and video_dir is None:
