@@ -35,12 +35,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-<<<<<<< HEAD
-from oneact_gym._io import atomic_write, hdf5_in_memory
-=======
 from oneact_gym._inputs import InputFileError, read_text
-from oneact_gym._io import atomic_write
->>>>>>> rel-d
+from oneact_gym._io import atomic_write, hdf5_in_memory
 
 __all__ = [
     "CHECKSUM_ATTR",

@@ -30,11 +30,8 @@ from typing import Any, BinaryIO
 
 import torch
 
-<<<<<<< HEAD
 from oneact_gym._dirswap import fsync_dir, replace_folder
-=======
 from oneact_gym._inputs import read_text
->>>>>>> rel-d
 from oneact_gym._io import atomic_write, atomic_write_text
 
 __all__ = [
@@ -195,15 +192,9 @@ def read_policy_folder(path: str | os.PathLike) -> tuple[dict[str, Any], Path]:
     from oneact_gym.policies._policy_check import check_policy_record
 
     folder = resolve_saved(path)
-<<<<<<< HEAD
-    record = _parse_record((folder / CONFIG_FILE).read_bytes(), folder / CONFIG_FILE)
+    text = read_text(folder / CONFIG_FILE, "saved policy's policy.json")
+    record = _parse_record(text.encode("utf-8"), folder / CONFIG_FILE)
     check_policy_record(record, str(folder / CONFIG_FILE))
-=======
-    try:
-        record = json.loads(read_text(folder / CONFIG_FILE, "saved policy's policy.json"))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{folder / CONFIG_FILE}: not valid JSON ({exc})") from exc
->>>>>>> rel-d
     weights = folder / WEIGHTS_FILE
     if not weights.is_file():
         raise FileNotFoundError(f"{weights}: missing (the policy folder is incomplete)")
