@@ -62,10 +62,16 @@ class _AliasLoader(importlib.abc.Loader):
             DeprecationWarning,
             stacklevel=2,
         )
-        return importlib.import_module(self.new)
+        module = importlib.import_module(self.new)
+        self._spec = module.__spec__  # importlib sets __spec__ to the alias's: put it back after
+        return module
 
     def exec_module(self, module: ModuleType) -> None:
-        # the module is the new one, already executed; keep its own name and spec
+        # the module is the new one, already executed: give it back its own spec (and so its
+        # __path__, for a package) and bind the old name to it
+        module.__spec__ = self._spec
+        if self._spec.submodule_search_locations is not None:
+            module.__path__ = list(self._spec.submodule_search_locations)
         sys.modules[self.old] = module
 
 

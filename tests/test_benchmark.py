@@ -67,8 +67,13 @@ def test_variants_cover_the_paper_ours_and_the_cutoff_sweep():
         {"beta": 1.0, "cutoff": 2.0},
     )
     assert "reset_and_adaptive_k_beta_1_cutoff_0.5" not in v  # that is the paper's column
-    with pytest.raises(ValueError, match="unknown variants"):
+    with pytest.raises(ValueError, match="unknown execution mode"):
         replace(BUDGETS["smoke"], variants=("nope",))
+    with pytest.raises(ValueError, match="weak policy"):
+        replace(BUDGETS["smoke"], variants=("bid",))
+    every = replace(BUDGETS["smoke"], variants="all").variants
+    assert "consensus" in every and "reset_and_adaptive_k_beta_1_cutoff_2" in every
+    assert "bid" not in every  # the grid trains no weak policy
 
 
 def test_aggregate_pools_seeds_and_compare():
@@ -239,10 +244,9 @@ def test_bc_without_imitation_gives_install_hint():
 
 # ---------------------------------------------------------------------- execution suite
 def test_execution_suite_names_match_the_cli_and_the_issue():
-    from oneact_gym.cli.bench import PERTURBATION_CHOICES, RULE_CHOICES
+    from oneact_gym.cli.bench import PERTURBATION_CHOICES
     from oneact_gym.experiments.bench.execution_suite import PERTURBATION_SIZES, RULES, rule_table
 
-    assert RULES == RULE_CHOICES
     assert RULES == ("none", "chunk_m", "fixed", "adaptive", "adaptive+reset", "cogact",
                      "async", "bid", "consensus")  # fmt: skip (the issue's eight, then ours)
     assert ("clean", *PERTURBATION_SIZES) == PERTURBATION_CHOICES
@@ -253,7 +257,7 @@ def test_execution_suite_names_match_the_cli_and_the_issue():
 def test_execution_suite_validates_rules_and_perturbations():
     from oneact_gym.experiments.bench.execution_suite import ExecutionSuite
 
-    with pytest.raises(ValueError, match="rules must be among"):
+    with pytest.raises(ValueError, match="unknown execution mode"):
         ExecutionSuite(bench=TINY, rules=("median",))
     with pytest.raises(ValueError, match="perturbations must be among"):
         ExecutionSuite(bench=TINY, perturbations=("wind",))

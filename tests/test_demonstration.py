@@ -501,11 +501,12 @@ def test_bundled_demo_unknown_name_lists_valid_ones():
 
 @pytest.fixture
 def demos_dir(tmp_path: Path, monkeypatch) -> Path:
-    """Point bundled_demo at an empty folder instead of the installed oneact_gym/demos."""
+    """Point bundled_demo at an empty folder instead of the installed oneact_gym/demo/bundled."""
     import oneact_gym.demo.value as mod
 
     monkeypatch.setattr(mod.resources, "files", lambda package: tmp_path)
-    return tmp_path
+    (tmp_path / "bundled").mkdir()
+    return tmp_path / "bundled"
 
 
 @pytest.mark.parametrize("name", ["push", "pick-and-place", "stack"])

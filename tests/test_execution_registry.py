@@ -194,7 +194,7 @@ def test_a_registered_mode_reaches_run_eval_and_the_suite(hold_first, tmp_path, 
             "--max-steps", "12", "--out", str(ev)]  # fmt: skip
     assert main([*args, "--modes", "hold_first,none"]) == 0
     assert "hold_first" in capsys.readouterr().out
-    assert main([*args, "--modes", "bid"]) == 1  # needs --weak-policy: one line
+    assert main([*args, "--modes", "bid"]) == 2  # needs --weak-policy: one line
     assert "--weak-policy" in capsys.readouterr().err
     assert main([*args, "--modes", "bid", "--weak-policy", str(out / "model_early")]) == 0
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from oneact_gym.execution import registered_modes
 from oneact_gym.experiments.run import RunConfig, parse_modes, run_pipeline, summary_line
 from oneact_gym.tasks import EVAL_SEED
 
@@ -128,7 +129,8 @@ def test_cli_bad_mode_is_one_line(tmp_path):
         timeout=120,
     )
     assert r.returncode == 2
-    assert "Traceback" not in r.stderr and "modes must be among" in r.stderr
+    assert "Traceback" not in r.stderr and "unknown execution mode(s) 'bogus'" in r.stderr
+    assert len(r.stderr.strip().splitlines()) <= 3  # argparse: usage + the one message
 
 
 def test_config_validation():
@@ -139,7 +141,8 @@ def test_config_validation():
     cfg = RunConfig(obs="pixels", preset="paper")  # the CPU default: tests/test_cpu_pixels.py
     assert cfg.preset == "paper" and cfg.env_kwargs()["obs_mode"] == "pixels"
     assert RunConfig().steps > 0 and RunConfig().k_pos == 20.0
-    assert parse_modes("all") == ("none", "fixed", "adaptive", "reset", "adaptive+reset")
+    assert parse_modes("ensembling") == ("none", "fixed", "adaptive", "reset", "adaptive+reset")
+    assert parse_modes("all") == registered_modes()
     assert parse_modes("none, fixed") == ("none", "fixed")
 
 

@@ -592,4 +592,7 @@ def test_the_rule_modules_import_only_numpy_and_the_standard_library():
         roots = {name.split(".")[0] for name in imported} - {"oneact_gym"}
         assert roots <= allowed, (module.__name__, roots - allowed)
         ours = {name for name in imported if name.startswith("oneact_gym")}
-        assert ours <= {"oneact_gym.execution.registry"}, (module.__name__, ours)
+        assert ours <= {"oneact_gym.execution.presets", "oneact_gym.execution.registry"}, (
+            module.__name__,
+            ours,
+        )

@@ -154,7 +154,7 @@ def test_callable_and_torch_policies():
 
 
 def test_construction_errors_are_raised_early():
-    with pytest.raises(ValueError, match="mode must be one of"):
+    with pytest.raises(ValueError, match="unknown execution mode"):
         TemporalEnsembleWrapper(ScriptedChunker(), mode="mean")
     with pytest.raises(TypeError, match="unknown ensembler parameter"):
         TemporalEnsembleWrapper(ScriptedChunker(), mode="fixed", kk=1)

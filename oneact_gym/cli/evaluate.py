@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     if weak_modes:
         check_input_dir(args.weak_policy, "--weak-policy", "policy folder")
         weak, _, weak_weights, _ = load_chunk_policy(args.weak_policy, args.device)
-    from oneact_gym.evaluation.rollouts.envs import eval_env_kwargs
+    from oneact_gym.evaluation.envs import eval_env_kwargs
 
     env_kwargs = eval_env_kwargs(**env_kwargs)  # the settings of run and bench
     t0 = time.perf_counter()

@@ -193,7 +193,7 @@ class RunConfig:
 
     def env_kwargs(self) -> dict[str, Any]:
         """``gym.make`` keyword arguments of the evaluation env."""
-        from oneact_gym.evaluation.rollouts.envs import eval_env_kwargs
+        from oneact_gym.evaluation.envs import eval_env_kwargs
 
         return eval_env_kwargs(self.obs, self.image_size, self.k_pos)
 

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from oneact_gym._io import atomic_write_text
-from oneact_gym.evaluation.rollouts.envs import EvalEnvs
+from oneact_gym.evaluation.envs import EvalEnvs
 from oneact_gym.policies.devices import check_device
 from oneact_gym.policies.factory import weights_key
 from oneact_gym.tasks import EVAL_SEED, TASKS

@@ -183,13 +183,14 @@ def record_scripted_demo(task: str, seed: int = 7):
     """
     import gymnasium as gym
 
-    import oneact_gym  # noqa: F401 - registers the envs
     from oneact_gym.demo.recording import DemoRecorder
     from oneact_gym.envs import ENV_IDS
 
     env = gym.make(ENV_IDS[task], terminate_on_success=False).unwrapped
     rec = DemoRecorder(
-        env, source="scripted human-like operator (oneact_gym.teleop.scripted_operator)"
+        # the module path the bundled demos were recorded under (before oneact_gym.teleop): kept
+        # so that re-recording reproduces the bundled files byte for byte
+        env, source="scripted human-like operator (oneact_gym.demos.scripted_operator)"
     )
     scene = {k: np.asarray(v) for k, v in RECORDING_SCENES[task].items()}
     rec.start(seed=seed, options=scene)

@@ -228,7 +228,7 @@ class BenchConfig:
 
     def env_kwargs(self) -> dict[str, Any]:
         """Evaluation env keyword arguments (published evaluation gain K_pos 20)."""
-        from oneact_gym.evaluation.rollouts.envs import eval_env_kwargs
+        from oneact_gym.evaluation.envs import eval_env_kwargs
 
         return eval_env_kwargs(self.obs, self.image_size)
 

@@ -116,7 +116,7 @@ def load_policies(config: Any, policies: Sequence[tuple[str, str]]) -> list[Load
 
 def _env_kwargs(p: LoadedPolicy) -> dict[str, Any]:
     """The grid's env settings (published evaluation gain) with the inputs ``p`` reads."""
-    from oneact_gym.evaluation.rollouts.envs import eval_env_kwargs
+    from oneact_gym.evaluation.envs import eval_env_kwargs
 
     return eval_env_kwargs(**p.env_kwargs)
 
