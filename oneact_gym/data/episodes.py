@@ -206,7 +206,9 @@ def read_episode(path: str | os.PathLike, load_images: bool = True) -> Episode:
             _refuse_newer(path, f.attrs.get("version", None))
             for key in _STATE_KEYS:
                 if key not in f:
-                    raise DatasetError(f"{path}: missing dataset /{key}")
+                    # every checksummed file was written with it: its loss is proven damage
+                    error = EpisodeDamaged if CHECKSUM_ATTR in f.attrs else DatasetError
+                    raise error(f"{path}: missing dataset /{key}")
             arrays = {key: f[key][()] for key in _STATE_KEYS}
             images: dict[str, np.ndarray] = {}
             if load_images and "observations/images" in f:
