@@ -401,3 +401,18 @@ def test_episode_bytes_are_unchanged_by_the_in_memory_writer(tmp_path):
     finally:
         mp.undo()
     assert path.read_bytes() == again.read_bytes()
+
+
+def test_record_onto_a_full_disk_is_refused_before_the_session(tmp_path, tmpfs):
+    events = tmp_path / "in.events.jsonl"
+    events.write_text('{"oneact_events": 1, "task": "push", "seed": 0}\n')
+    before = _sha(tmp_path)
+    _fill(tmpfs, 64)
+    out = tmpfs / "r.json"
+    r = _cli("record", "--task", "push", "--device", f"events:{events}", "--out", str(out))
+    line = [x for x in _err_lines(r) if ": error: " in x]
+    assert r.returncode == 2 and len(line) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "No space left on device" in line[0] and str(tmpfs) in line[0]
+    assert "SUCCEEDS" not in r.stdout  # no session ran
+    assert sorted(p.name for p in tmpfs.iterdir()) == ["fill"]
+    assert _sha(tmp_path) == before

@@ -172,6 +172,11 @@ def run(args: argparse.Namespace) -> int:
     """Record; 0 when a demo was kept, 1 when the session ended without one."""
     check_output_file(args.out)
     _check_names_fit(args.out)
+    from oneact_gym._io import check_free_space
+
+    # a live session is lost if its files cannot be written at the end: a demo and its event
+    # stream take tens of kB, so ask for 1 MB before it starts
+    check_free_space(args.out, 1 << 20)
     kind, device = _device(args)
     if args.show and kind != "events":
         raise UserError("--show is for --device events:FILE (the live devices always show)")
