@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from oneact_gym._io import atomic_write_text
+from oneact_gym._outputs import writes_output
 from oneact_gym._text import plural
 from oneact_gym.bench_cells import (
     CellResult,
@@ -273,6 +274,7 @@ _BC_MODE = "imitation BC (MLP, one step)"
 _Grid = dict[tuple[str, int, str], dict[int, Any]]
 
 
+@writes_output("out")  # one writer per bench folder
 def run_benchmark(
     config: BenchConfig, out: str | Any, progress_bar: bool = True, verbose: bool | None = None
 ) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from oneact_gym._io import atomic_write_text
+from oneact_gym._outputs import writes_output
 from oneact_gym.bench_cells import CellResult, aggregate, compare_paired
 from oneact_gym.benchmark import BenchConfig
 from oneact_gym.execution_models import ensure_models
@@ -143,6 +144,7 @@ class ExecutionSuite:
 _Grid = dict[tuple[str, int, str, float, str], dict[int, Any]]
 
 
+@writes_output("out")  # one writer per bench folder
 def run_execution_suite(
     suite: ExecutionSuite, out: str | Path, progress_bar: bool = True, verbose: bool = True
 ) -> dict[str, Any]:

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from oneact_gym._io import atomic_write_text
+from oneact_gym._outputs import writes_output
 from oneact_gym._text import plural
 from oneact_gym.stages import (
     EvalEnvs,
@@ -431,6 +432,7 @@ def _config_dict(cfg: RunConfig) -> dict[str, Any]:
     return d
 
 
+@writes_output("config.out")  # one writer per run folder
 def run_pipeline(config: RunConfig) -> dict[str, Any]:
     """Run (or resume) every stage of the main job; returns the ``results.json`` dict.
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from oneact_gym._outputs import refuse_overlap
 from oneact_gym._text import plural
 from oneact_gym.cli._args import (
     UserError,
@@ -73,6 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Generate (or top up) the dataset and print a one-line summary."""
+    refuse_overlap([("--out", args.out)], [("--demo", args.demo)])
     check_output_dir(args.out)
     if args.demo is not None:
         check_input_file(

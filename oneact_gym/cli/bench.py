@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
+from oneact_gym._outputs import output_lock, refuse_overlap
 from oneact_gym._text import plural
 from oneact_gym.cli._args import (
     UserError,
@@ -21,6 +22,8 @@ from oneact_gym.cli._args import (
 from oneact_gym.policies.config import PRESETS
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from oneact_gym.benchmark import BenchConfig
 
 __all__ = ["BUDGET_CHOICES", "SUITE_CHOICES", "add_arguments", "bench_config", "run"]
@@ -204,10 +207,9 @@ def bench_config(args: argparse.Namespace) -> BenchConfig:
 
 def run(args: argparse.Namespace) -> int:
     """Run or resume the grid, print the Markdown tables and a one-line summary."""
-    from dataclasses import replace
     from pathlib import Path
 
-    from oneact_gym.benchmark import all_variants, run_benchmark
+    from oneact_gym.benchmark import all_variants
 
     cfg = bench_config(args)
     if args.list_variants:
@@ -215,11 +217,22 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name}: mode={mode} {params}")
         return 0
     out = Path(args.out or f"bench_{args.budget}")
+    refuse_overlap([("--out", out)], [(f"--policy {n}=", d) for n, d in args.policies or ()])
     check_output_dir(out)
     if args.policies and args.suite != "table1":
         raise UserError("--policy works with --suite table1 only")
     if args.no_grid and not args.policies:
         raise UserError("--no-grid needs at least one --policy NAME=DIR")
+    with output_lock(out):  # one writer per bench folder (the Ray driver holds it)
+        return _run_locked(args, cfg, out)
+
+
+def _run_locked(args: argparse.Namespace, cfg: BenchConfig, out: Path) -> int:
+    """:func:`run` once ``--out`` is checked and locked."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from oneact_gym.benchmark import run_benchmark
     from oneact_gym.pipeline import set_torch_threads
 
     set_torch_threads(args.threads, cfg.device)

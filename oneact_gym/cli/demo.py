@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from oneact_gym._outputs import refuse_overlap
 from oneact_gym.cli._args import UserError, check_input_file, check_output_file, positive_float
 
 __all__ = ["add_arguments", "run"]
@@ -54,10 +55,12 @@ def run(args: argparse.Namespace) -> int:
     demo = Demonstration.load(args.demo)
     if action == "show":
         png = Path(args.png) if args.png else Path(args.demo).with_suffix(".png")
+        refuse_overlap([("--png", png)], [("DEMO", args.demo)])
         check_output_file(png, "--png")
         print(summary(demo))
         print(f"picture: {plot_demo(demo, png)}")
         return 0
+    refuse_overlap([("--out", args.out)], [("DEMO", args.demo)])
     check_output_file(args.out)
     trimmed = trim_idle(demo, args.tolerance_m)
     trimmed.save(args.out)

@@ -11,8 +11,11 @@ reads.
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
+from pathlib import Path
 
+from oneact_gym._outputs import output_lock, refuse_overlap, snapshot_folder
 from oneact_gym.cli._args import (
     UserError,
     check_input_dir,
@@ -69,12 +72,36 @@ def load_chunk_policy(path: str, device: str) -> tuple[object, dict, str, str]:
     from oneact_gym.stages import weights_key
 
     folder = resolve_saved(path)
-    ours = ActionChunkPolicy.load(folder, device=device)
+    # a training may be rewriting the folder (best/ at each better validation): the policy,
+    # its record and the cache key must all come from one save of it
+    with tempfile.TemporaryDirectory(prefix=".oneact-gym-eval-") as tmp:
+        snap = snapshot_folder(folder, tmp, _weights_match_record)
+        try:
+            ours = ActionChunkPolicy.load(snap, device=device)
+        except (OSError, ValueError) as exc:  # name the user's folder, not the copy
+            if str(snap) not in str(exc):
+                raise
+            raise ValueError(str(exc).replace(str(snap), str(folder))) from None
+        key = weights_key(snap)
     cfg = ours.config
     kw: dict = {"obs_mode": "state"}
     if cfg.cameras:
         kw = {"obs_mode": "both" if cfg.use_scene else "pixels", "image_size": cfg.image_size}
-    return ours, kw, weights_key(folder), "oneact-gym ACT"
+    return ours, kw, key, "oneact-gym ACT"
+
+
+def _weights_match_record(folder: Path) -> bool:
+    """Whether ``folder``'s ``weights.pt`` is the file its ``policy.json`` names by hash (a
+    record without the hash, or files that do not parse, are left to the loader's checks)."""
+    import json
+
+    from oneact_gym.policies.serialization import CONFIG_FILE, WEIGHTS_FILE, sha256_file
+
+    try:
+        expected = json.loads((folder / CONFIG_FILE).read_text()).get("weights_sha256")
+        return not expected or sha256_file(folder / WEIGHTS_FILE) == expected
+    except (OSError, ValueError, AttributeError):
+        return True
 
 
 def _variants(text: str) -> dict[str, tuple[str, dict]]:
@@ -92,7 +119,14 @@ def _variants(text: str) -> dict[str, tuple[str, dict]]:
 def run(args: argparse.Namespace) -> int:
     """Evaluate and print one line per mode (success rate, Wilson interval)."""
     check_input_dir(args.policy, "POLICY", "policy folder")
+    refuse_overlap([("--out", args.out)], [("POLICY", args.policy)])
     out = check_output_dir(args.out)
+    with output_lock(out):  # one writer per cache folder
+        return _evaluate(args, out)
+
+
+def _evaluate(args: argparse.Namespace, out: Path) -> int:
+    """:func:`run` once ``--out`` is checked and locked."""
     variants = _variants(args.modes)
     from oneact_gym.pipeline import set_torch_threads
     from oneact_gym.stages import EvalEnvs, evaluate_variants

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 
+from oneact_gym._outputs import refuse_overlap
 from oneact_gym.cli._args import UserError, check_input_dir
 
 __all__ = ["FORMATS", "add_arguments", "run"]
@@ -38,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Export and print one line naming what was written."""
+    refuse_overlap([("OUT", args.out)], [("DATA", args.data)])
     check_input_dir(args.data, "DATA", "dataset folder written by `oneact-gym augment`")
     if not 0.0 <= args.valid_fraction < 1.0:
         raise UserError(f"--valid-fraction {args.valid_fraction}: must be in [0, 1)")

@@ -16,6 +16,7 @@ import argparse
 import dataclasses
 from typing import Any
 
+from oneact_gym._outputs import output_lock, refuse_overlap
 from oneact_gym.cli._args import (
     UserError,
     check_input_file,
@@ -148,9 +149,31 @@ def _robot_session(args: argparse.Namespace, kind: str, device: Any, seed: int) 
     return session, env, device
 
 
+def _refuse_own_inputs(args: argparse.Namespace) -> None:
+    """Neither the demo nor its events file (``X.json`` -> ``X.events.jsonl``, written beside
+    it) may be the events file played or the robot config: a re-record into ``--out X.json``
+    from ``events:X.events.jsonl`` would replace its own source stream."""
+    from oneact_gym.teleop.devices import parse_device
+    from oneact_gym.teleop.events import events_path_for
+
+    kind, path = parse_device(args.device)
+    refuse_overlap(
+        [("--out", args.out), ("--out (its events file)", events_path_for(args.out))],
+        [("--device events:", path if kind == "events" else None), ("--robot", args.robot)],
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Record; 0 when a demo was kept, 1 when the session ended without one."""
     check_output_file(args.out)
+    _refuse_own_inputs(args)
+    # one recorder per --out (the demo and its events file); the lock lies beside them
+    with output_lock(args.out, folder=False, create=True):
+        return _record(args)
+
+
+def _record(args: argparse.Namespace) -> int:
+    """:func:`run` once ``--out`` is checked and locked."""
     kind, device = _device(args)
     if args.show and kind != "events":
         raise UserError("--show is for --device events:FILE (the live devices always show)")

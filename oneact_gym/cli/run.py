@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from oneact_gym._outputs import refuse_overlap
 from oneact_gym.cli._args import (
     UserError,
     act_overrides,
@@ -139,6 +140,7 @@ def _modes(text: str) -> tuple[str, ...]:
 def run(args: argparse.Namespace) -> int:
     """Run or resume the main job and print a one-line summary."""
     out = args.out or f"oneact_run_{args.task}"
+    refuse_overlap([("--out", out)], [("--demo", args.demo)])
     check_output_dir(out)
     if args.demo is not None:
         check_input_file(

@@ -14,10 +14,12 @@ options that would change those are refused with it rather than silently ignored
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 from pathlib import Path
 from typing import Any
 
+from oneact_gym._outputs import output_lock, refuse_overlap
 from oneact_gym.cli._args import (
     UserError,
     act_overrides,
@@ -206,7 +208,18 @@ def run(args: argparse.Namespace) -> int:
     tb = None
     if not args.no_tensorboard:
         tb = Path(args.tensorboard_log) if args.tensorboard_log is not None else out / "runs"
+    refuse_overlap([("--out", out), ("--tensorboard-log", tb)], [("--data", data)])
+    if tb is not None:
         check_output_dir(tb, "--tensorboard-log")
+    from oneact_gym.policies.distributed import is_main_process
+
+    # one writer per --out, from the checkpoint check to final/ (torchrun: rank 0 writes)
+    with output_lock(out) if is_main_process() else contextlib.nullcontext():
+        return _train(args, out, data, tb)
+
+
+def _train(args: argparse.Namespace, out: Path, data: Path, tb: Path | None) -> int:
+    """:func:`run` once the arguments are checked (and ``out`` is locked)."""
     policy, steps = _build_policy(args, out, data)
     seed = _DEFAULT_SEED if args.seed is None else args.seed
     policy.learn(

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from oneact_gym._outputs import output_lock
 from oneact_gym.data.episodes import (
     DatasetError,
     Episode,
@@ -243,6 +244,25 @@ def generate_dataset(
         if worker_env_spec is None:
             raise ValueError("workers > 1 need worker_env_spec (the spec workers rebuild from)")
         refuse_inside_worker()
+    with output_lock(out_dir):  # one writer per dataset folder (re-entrant in this process)
+        return _generate_locked(
+            replay, meta, n_success, out_dir, workers, worker_env_spec, max_attempts,
+            progress_bar, desc,
+        )  # fmt: skip
+
+
+def _generate_locked(
+    replay: Callable[[int], Replayed],
+    meta: Mapping[str, Any],
+    n_success: int,
+    out_dir: str | os.PathLike,
+    workers: int,
+    worker_env_spec: EnvSpec | None,
+    max_attempts: int | None,
+    progress_bar: bool,
+    desc: str,
+) -> AugmentationReport:
+    """:func:`generate_dataset` once it holds the folder's lock."""
     out = Path(out_dir)
     t0 = time.perf_counter()
     meta = dict(meta)

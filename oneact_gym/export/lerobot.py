@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from oneact_gym._outputs import writes_output
 from oneact_gym.export.source import (
     ACTION_NAMES,
     STATE_NAMES,
@@ -309,6 +310,7 @@ def _merge_image_stats(per_episode: list[dict], counts: list[int]) -> dict[str, 
     return stats
 
 
+@writes_output("out", folder=False)  # one exporter per OUT (the lock lies beside it)
 def export_lerobot(data: str | os.PathLike, out: str | os.PathLike) -> Path:
     """Write the dataset folder ``data`` as the LeRobotDataset v3.0 folder ``out``.
 

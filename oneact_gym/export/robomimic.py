@@ -31,6 +31,7 @@ import h5py
 import numpy as np
 
 from oneact_gym._io import atomic_write
+from oneact_gym._outputs import writes_output
 from oneact_gym.export.source import STATE_NAMES, ExportSource, check_new_output, scene_names
 
 __all__ = ["GYM_ENV_TYPE", "export_robomimic"]
@@ -67,6 +68,7 @@ def _valid_indices(n: int, valid_fraction: float) -> set[int]:
     return set(range(every - 1, n, every))
 
 
+@writes_output("out", folder=False)  # one exporter per OUT (the lock lies beside it)
 def export_robomimic(
     data: str | os.PathLike, out: str | os.PathLike, *, valid_fraction: float = 0.1
 ) -> Path:

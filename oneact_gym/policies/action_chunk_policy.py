@@ -30,6 +30,7 @@ import torch
 from gymnasium import spaces
 from torch import Tensor
 
+from oneact_gym._outputs import writes_output
 from oneact_gym._version import __version__
 from oneact_gym.envs.spaces import is_batched_observation
 from oneact_gym.envs.spaces import observation_space as policy_space
@@ -383,6 +384,7 @@ class ActionChunkPolicy:
         l1 = masked_l1(pred, target, batch.is_pad)
         return {"l1": l1, "kl": kl, "total": l1 + self.config.kl_weight * kl}
 
+    @writes_output("out_dir", main_only=True)  # one writer per --out; rank 0 only
     def learn(
         self,
         dataset: str | os.PathLike | ChunkDataset,

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from oneact_gym._outputs import writes_output
 from oneact_gym.policies.callbacks import (
     CallbackList,
     CheckpointCallback,
@@ -484,6 +485,7 @@ def _run(
     return state.result(time.perf_counter() - t0)
 
 
+@writes_output("settings.out_dir", main_only=True)  # one writer per --out; rank 0 only
 def train(
     policy: TrainablePolicy,
     dataset: str | os.PathLike | ChunkDataset,
