@@ -91,12 +91,17 @@ def _holds(folder: Path, inner: Path) -> bool:
 def refuse_overlap(
     outputs: Iterable[tuple[str, PathLike | None]],
     inputs: Iterable[tuple[str, PathLike | None]],
+    *,
+    holds: bool = True,
 ) -> None:
     """Refuse before any work when an output path is, or is a folder that holds, an input.
 
     Args:
         outputs: ``(flag, path)`` of every path the command writes (``None`` entries skipped).
         inputs: ``(flag, path)`` of every file or folder it reads (``None`` entries skipped).
+        holds: also refuse an output folder that holds an input (``False`` where reading
+            something the folder itself made earlier is meant, as ``bench --policy`` of a grid
+            model).
 
     Raises:
         OutputIsInputError: one line naming the output, the input and the fix.
@@ -110,13 +115,13 @@ def refuse_overlap(
         for iflag, inp in ins:
             if not inp.exists():
                 continue
-            given = f"{iflag}{'' if iflag.endswith(':') else ' '}{inp}"
+            given = f"{iflag}{'' if iflag.endswith((':', '=')) else ' '}{inp}"
             if _same(out, inp):
                 raise OutputIsInputError(
                     f"{oflag} {out} is the input {given}: writing it would replace the input; "
                     f"choose another {fix}"
                 )
-            if out.is_dir() and _holds(out, inp):
+            if holds and out.is_dir() and _holds(out, inp):
                 raise OutputIsInputError(
                     f"{oflag} {out} holds the input {given}: writing that folder could "
                     f"overwrite it; choose another {fix} or move the input out of it"
@@ -164,8 +169,10 @@ if hasattr(os, "register_at_fork"):
 
 def _command_line() -> str:
     argv = [os.path.basename(sys.argv[0]) or "python", *sys.argv[1:]] if sys.argv else ["python"]
-    if argv[0] in ("__main__.py", "-m", "-c"):
+    if argv[0] == "__main__.py":  # python -m oneact_gym
         argv[0] = "oneact-gym"
+    elif argv[0] == "-c":
+        return "python -c ..."  # the program text is no name
     text = shlex.join(argv)
     return text if len(text) <= 200 else text[:197] + "..."
 

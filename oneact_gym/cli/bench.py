@@ -217,7 +217,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name}: mode={mode} {params}")
         return 0
     out = Path(args.out or f"bench_{args.budget}")
-    refuse_overlap([("--out", out)], [(f"--policy {n}=", d) for n, d in args.policies or ()])
+    # a grid's own model as a --policy (OUT/models/...) is meant: only OUT itself is refused
+    policies = [(f"--policy {n}=", d) for n, d in args.policies or ()]
+    refuse_overlap([("--out", out)], policies, holds=False)
     check_output_dir(out)
     if args.policies and args.suite != "table1":
         raise UserError("--policy works with --suite table1 only")
