@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
+from oneact_gym._outputs import output_lock, refuse_overlap
 from oneact_gym.cli._args import (
     UserError,
     check_input_dir,
@@ -81,7 +83,14 @@ def _check_fits(path: str, task: str, policy: object, envs: object) -> None:
 def run(args: argparse.Namespace) -> int:
     """Evaluate and print one line per mode (success rate, Wilson interval)."""
     check_input_dir(args.policy, "POLICY", "policy folder")
+    refuse_overlap([("--out", args.out)], [("POLICY", args.policy)])
     out = check_output_dir(args.out)
+    with output_lock(out):  # one writer per cache folder
+        return _evaluate(args, out)
+
+
+def _evaluate(args: argparse.Namespace, out: Path) -> int:
+    """:func:`run` once ``--out`` is checked and locked."""
     variants = {m: (m, {}) for m in args.modes}
     from oneact_gym.execution.registry import get_mode
     from oneact_gym.experiments.stages import EvalEnvs, evaluate_variants

@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from oneact_gym._outputs import output_lock, refuse_overlap
 from oneact_gym.cli._args import (
     UserError,
     check_input_file,
@@ -168,6 +169,20 @@ def _check_names_fit(out: str) -> None:
             )
 
 
+def _refuse_own_inputs(args: argparse.Namespace) -> None:
+    """Neither the demo nor its events file (``X.json`` -> ``X.events.jsonl``, written beside
+    it) may be the events file played or the robot config: a re-record into ``--out X.json``
+    from ``events:X.events.jsonl`` would replace its own source stream."""
+    from oneact_gym.teleop.devices import parse_device
+    from oneact_gym.teleop.events import events_path_for
+
+    kind, path = parse_device(args.device)
+    refuse_overlap(
+        [("--out", args.out), ("--out (its events file)", events_path_for(args.out))],
+        [("--device events:", path if kind == "events" else None), ("--robot", args.robot)],
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Record; 0 when a demo was kept, 1 when the session ended without one."""
     check_output_file(args.out)
@@ -177,6 +192,14 @@ def run(args: argparse.Namespace) -> int:
     # a live session is lost if its files cannot be written at the end: a demo and its event
     # stream take tens of kB, so ask for 1 MB before it starts
     check_free_space(args.out, 1 << 20)
+    _refuse_own_inputs(args)
+    # one recorder per --out (the demo and its events file); the lock lies beside them
+    with output_lock(args.out, folder=False, create=True):
+        return _record(args)
+
+
+def _record(args: argparse.Namespace) -> int:
+    """:func:`run` once ``--out`` is checked and locked."""
     kind, device = _device(args)
     if args.show and kind != "events":
         raise UserError("--show is for --device events:FILE (the live devices always show)")

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from oneact_gym._io import disk_full_error, is_disk_full, remove_stale_temps, temp_prefix
+from oneact_gym._outputs import writes_output
 from oneact_gym.export.source import (
     ACTION_NAMES,
     STATE_NAMES,
@@ -310,6 +311,7 @@ def _merge_image_stats(per_episode: list[dict], counts: list[int]) -> dict[str, 
     return stats
 
 
+@writes_output("out", folder=False)  # one exporter per OUT (the lock lies beside it)
 def export_lerobot(data: str | os.PathLike, out: str | os.PathLike) -> Path:
     """Write the dataset folder ``data`` as the LeRobotDataset v3.0 folder ``out``.
 

@@ -38,12 +38,38 @@ def load_chunk_policy(path: str | os.PathLike, device: str) -> tuple[Any, dict, 
 
         policy = LeRobotChunkPolicy(path, device="cpu" if device == "auto" else device)
         return policy, policy.env_kwargs(), policy.weights_key(), f"LeRobot {policy.config.type}"
-    from oneact_gym.policies.action_chunk_policy import ActionChunkPolicy
+    import tempfile
 
-    ours = ActionChunkPolicy.load(path, device=device)
+    from oneact_gym._outputs import snapshot_folder
+    from oneact_gym.policies.action_chunk_policy import ActionChunkPolicy
+    from oneact_gym.policies.serialization import resolve_saved
+
+    folder = resolve_saved(path)
+    # a training may be rewriting the folder (best/ at each better validation): the policy,
+    # its record and the cache key must all come from one save of it
+    with tempfile.TemporaryDirectory(prefix=".oneact-gym-eval-") as tmp:
+        snap = snapshot_folder(folder, tmp, _weights_match_record)
+        try:
+            ours = ActionChunkPolicy.load(snap, device=device)
+        except (OSError, ValueError) as exc:  # name the user's folder, not the copy
+            if str(snap) not in str(exc):
+                raise
+            raise ValueError(str(exc).replace(str(snap), str(folder))) from None
     cfg = ours.config
     kw: dict = {"obs_mode": "state"}
     if cfg.cameras:
         kw = {"obs_mode": "both" if cfg.use_scene else "pixels", "image_size": cfg.image_size}
     # the key of the weights loaded, not of what the folder holds by now
     return ours, kw, str(ours.weights_sha256 or "")[:16], "oneact-gym ACT"
+
+
+def _weights_match_record(folder: Path) -> bool:
+    """Whether ``folder``'s ``weights.pt`` is the file its ``policy.json`` names by hash (a
+    record without the hash, or files that do not parse, are left to the loader's checks)."""
+    from oneact_gym.policies.serialization import CONFIG_FILE, WEIGHTS_FILE, sha256_file
+
+    try:
+        expected = json.loads((folder / CONFIG_FILE).read_text()).get("weights_sha256")
+        return not expected or sha256_file(folder / WEIGHTS_FILE) == expected
+    except (OSError, ValueError, AttributeError):
+        return True

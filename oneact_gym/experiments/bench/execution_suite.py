@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from oneact_gym._io import atomic_write_text
+from oneact_gym._outputs import writes_output
 from oneact_gym.experiments.bench.cells import CellResult, aggregate, compare_paired
 from oneact_gym.experiments.bench.execution_models import ensure_models
 from oneact_gym.experiments.bench.grid import BenchConfig
@@ -129,6 +130,7 @@ class ExecutionSuite:
 _Grid = dict[tuple[str, int, str, float, str], dict[int, Any]]
 
 
+@writes_output("out")  # one writer per bench folder
 def run_execution_suite(
     suite: ExecutionSuite, out: str | Path, progress_bar: bool = True, verbose: bool = True
 ) -> dict[str, Any]:
@@ -197,7 +199,7 @@ def _run_condition(
     progress_bar: bool,
 ) -> dict[str, Any]:
     """Every rule on one condition: the same scenes, the same perturbation of each."""
-    from oneact_gym.evaluation import evaluate_success
+    from oneact_gym.evaluation.rollouts import evaluate_success
     from oneact_gym.wrappers.perturbations import make_perturbation
 
     cfg = suite.bench
