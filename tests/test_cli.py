@@ -371,17 +371,26 @@ def test_train_resume_without_checkpoint_is_refused(tiny_data, tmp_path, capsys)
     assert "no checkpoint" in line and "drop --resume" in line
     assert not out.exists()  # nothing started over, nothing written
     line = _one_line_error(capsys, [*base, "--resume"])
-    assert "--steps" in line
+    assert "no checkpoint" in line and not out.exists()
 
 
 @pytest.mark.parametrize(
     "extra",
-    [["--preset", "paper"], ["--seed", "3"], ["--lr", "1e-3"], ["--val-fraction", "0.2"], TINY_SET],
+    [
+        ["--preset", "paper"],
+        ["--seed", "3"],
+        ["--lr", "1e-3"],
+        ["--val-fraction", "0.5"],
+        ["--set", "hidden_dim=64"],
+    ],
 )
 def test_train_resume_refuses_options_the_checkpoint_overrides(extra, tiny_data, tmp_path, capsys):
     out = tmp_path / "model"
+    first = ["train", "--data", str(tiny_data), "--out", str(out), "--steps", "2", *TINY_SET]
+    assert main([*first, "--no-progress", "--no-tensorboard"]) == 0
+    capsys.readouterr()
     argv = ["train", "--data", str(tiny_data), "--out", str(out), "--resume", "--steps", "4"]
-    line = _one_line_error(capsys, [*argv, *extra])
+    line = _one_line_error(capsys, [*argv, *TINY_SET, *extra])
     assert "--resume continues with the checkpoint's" in line and extra[0] in line
 
 

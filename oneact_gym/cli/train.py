@@ -7,8 +7,9 @@
 what ``ActionChunkPolicy.load(out)`` loads), ``final/`` (the last weights) and ``runs/`` (the
 TensorBoard run, unless ``--tensorboard-log`` points elsewhere).
 
-``--resume`` continues with the checkpoint's config, seed and train/validation split, so the
-options that would change those are refused with it rather than silently ignored.
+``--resume`` continues with the checkpoint's config, seed and train/validation split: the
+command that started the run, rerun with ``--resume``, continues it; an option whose value
+differs from the checkpoint's is refused rather than silently ignored.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=positive_int,
         default=None,
         help="gradient steps to reach, counted from 0 also when resuming (default: the "
-        f"preset's: {steps}; required with --resume)",
+        f"preset's: {steps}; with --resume, that of the checkpoint's preset)",
     )
     parser.add_argument(
         "--preset",
@@ -134,26 +135,91 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def _refused_with_resume(args: argparse.Namespace) -> list[str]:
-    """The options given that a checkpoint overrides (config, seed, split)."""
-    given = [
-        flag
-        for flag, value in (
-            ("--preset", args.preset),
-            ("--seed", args.seed),
-            ("--cameras", args.cameras),
-            ("--val-fraction", args.val_fraction),
-        )
-        if value is not None
+def _resume_conflicts(args: argparse.Namespace, ckpt: Any) -> list[str]:
+    """The options given whose value differs from the checkpoint's (config, seed, split), each
+    as ``"--flag (given ...; the checkpoint has ...)"``; the same value is no conflict."""
+    from oneact_gym.policies.checkpoint import resume_differences
+    from oneact_gym.policies.config import ACTConfig
+
+    set_keys = set(act_overrides(args.set, reserved={}))
+    overrides = _overrides(args)
+    if args.cameras is not None:
+        overrides["cameras"] = list(args.cameras)
+    if args.preset is not None:  # every field of the preset, with the options on top
+        want = _preset_config(args.preset, overrides, ckpt).to_dict()
+    else:
+        full = ACTConfig.from_dict({**ckpt.state["config"], **overrides}).to_dict()
+        want = {k: full[k] for k in overrides}
+    diff = resume_differences(ckpt, config=want, seed=args.seed, val_fraction=args.val_fraction)
+    named = {"seed": "--seed", "val_fraction": "--val-fraction", "cameras": "--cameras"}
+    if args.batch_size is not None:
+        named["batch_size"] = "--batch-size"
+    if args.lr is not None:
+        named["lr"] = "--lr"
+    named.update({k: f"--set {k}" for k in set_keys})
+    by_flag: dict[str, list[str]] = {}
+    for key, (given, saved) in diff.items():
+        item = f"{key}: given {given}, checkpoint {saved}"
+        by_flag.setdefault(named.get(key, "--preset"), []).append(item)
+    return [
+        f"{flag} ({'; '.join(items[:3])}{'; ...' if len(items) > 3 else ''})"
+        for flag, items in by_flag.items()
     ]
-    if args.set:
-        given.append("--set")
-    given += [f for f, v in (("--batch-size", args.batch_size), ("--lr", args.lr)) if v is not None]
-    return given
 
 
-def _build_policy(args: argparse.Namespace, out: Path, data: Path) -> tuple[Any, int]:
-    """The policy to train and the step count to reach, after every check on the arguments."""
+def _preset_config(preset: str, overrides: dict[str, Any], ckpt: Any) -> Any:
+    """``preset`` with ``overrides``, on the checkpoint's cameras and image size unless given."""
+    from oneact_gym.policies.config import make_config
+
+    kw = dict(overrides)
+    cams = kw.pop("cameras", ckpt.state["config"]["cameras"])
+    size = tuple(ckpt.state["config"]["image_size"])
+    return make_config(preset, cameras=tuple(cams), image_size=size, **kw)
+
+
+def _default_steps(data: Path, preset: str) -> int:
+    """The steps a run of ``preset`` on ``data`` makes when ``--steps`` is not given."""
+    from oneact_gym.data.episodes import read_meta
+    from oneact_gym.tasks import get_task
+
+    task = get_task(read_meta(data)["task"])
+    return task.default_train_steps(PRESET_DEFAULT_STEPS[preset])
+
+
+def _resume(args: argparse.Namespace, out: Path, data: Path) -> tuple[Any, int, int]:
+    """The checkpoint's policy, the steps to reach and the seed, once the options given agree
+    with the checkpoint: the command that started a run, rerun with ``--resume``, continues it."""
+    from oneact_gym.policies import ActionChunkPolicy
+    from oneact_gym.policies.checkpoint import load_checkpoint
+
+    # an unusable last.pt falls back to prev.pt (with a warning), or is one line naming it
+    ckpt = load_checkpoint(out)
+    refused = _resume_conflicts(args, ckpt)
+    if refused:
+        raise UserError(
+            f"--resume continues with the checkpoint's config, seed and split ({ckpt.path}): "
+            f"drop or change {', '.join(refused)}"
+        )
+    steps = args.steps
+    if steps is None:  # the first run's default, when it was that preset's run
+        preset = args.preset or _DEFAULT_PRESET
+        overrides = _overrides(args)
+        if args.cameras is not None:
+            overrides["cameras"] = list(args.cameras)
+        if _preset_config(preset, overrides, ckpt).to_dict() != ckpt.state["config"]:
+            raise UserError(
+                f"--resume needs --steps here: {ckpt.path} is not a run of the {preset} preset "
+                "with these options, so its default step count is unknown; give the first "
+                "run's --steps"
+            )
+        steps = _default_steps(data, preset)
+    policy = ActionChunkPolicy.from_checkpoint(ckpt, device=args.device)
+    return policy, steps, int(ckpt.state.get("seed", policy.seed))
+
+
+def _build_policy(args: argparse.Namespace, out: Path, data: Path) -> tuple[Any, int, int]:
+    """The policy to train, the step count to reach and the seed, after every check on the
+    arguments."""
     from oneact_gym.policies import ActionChunkPolicy
     from oneact_gym.policies.checkpoint import checkpoint_path, previous_checkpoint_path
 
@@ -161,42 +227,22 @@ def _build_policy(args: argparse.Namespace, out: Path, data: Path) -> tuple[Any,
     ckpt = checkpoint_path(out)
     have_checkpoint = ckpt.is_file() or previous_checkpoint_path(out).is_file()
     if args.resume:
-        refused = _refused_with_resume(args)
-        if refused:
-            raise UserError(
-                "--resume continues with the checkpoint's config, seed and split: drop "
-                + ", ".join(refused)
-            )
-        if args.steps is None:
-            raise UserError(
-                "--resume needs --steps: the step count to reach (e.g. the first run's)"
-            )
         if not have_checkpoint:
             raise UserError(
                 f"--resume: no checkpoint {ckpt}; drop --resume to start a new run in {out}"
             )
-        # an unusable last.pt falls back to prev.pt (with a warning), or is one line naming it
-        return ActionChunkPolicy.from_checkpoint(out, device=args.device), args.steps
+        return _resume(args, out, data)
     if have_checkpoint:
         raise UserError(
             f"{ckpt} exists: pass --resume to continue that run, or choose another --out"
         )
     preset = args.preset or _DEFAULT_PRESET
+    seed = _DEFAULT_SEED if args.seed is None else args.seed
     policy = ActionChunkPolicy.from_dataset(
-        data,
-        preset=preset,
-        cameras=args.cameras,
-        device=args.device,
-        seed=_DEFAULT_SEED if args.seed is None else args.seed,
-        **overrides,
+        data, preset=preset, cameras=args.cameras, device=args.device, seed=seed, **overrides
     )
-    if args.steps is not None:
-        return policy, args.steps
-    from oneact_gym.data.episodes import read_meta
-    from oneact_gym.tasks import get_task
-
-    task = get_task(read_meta(data)["task"])
-    return policy, task.default_train_steps(PRESET_DEFAULT_STEPS[preset])
+    steps = args.steps if args.steps is not None else _default_steps(data, preset)
+    return policy, steps, seed
 
 
 def run(args: argparse.Namespace) -> int:
@@ -207,8 +253,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_tensorboard:
         tb = Path(args.tensorboard_log) if args.tensorboard_log is not None else out / "runs"
         check_output_dir(tb, "--tensorboard-log")
-    policy, steps = _build_policy(args, out, data)
-    seed = _DEFAULT_SEED if args.seed is None else args.seed
+    policy, steps, seed = _build_policy(args, out, data)
     policy.learn(
         data,
         total_steps=steps,

@@ -35,7 +35,7 @@ from oneact_gym.envs.spaces import is_batched_observation
 from oneact_gym.envs.spaces import observation_space as policy_space
 from oneact_gym.policies._policy_check import check_policy_record
 from oneact_gym.policies.act import ACTModel, kl_divergence, masked_l1
-from oneact_gym.policies.checkpoint import load_checkpoint
+from oneact_gym.policies.checkpoint import Checkpoint, load_checkpoint
 from oneact_gym.policies.config import ACTConfig, make_config
 from oneact_gym.policies.dataset import ChunkBatch, ChunkDataset
 from oneact_gym.policies.devices import resolve_device, torch_threads
@@ -301,12 +301,13 @@ class ActionChunkPolicy:
 
     @classmethod
     def from_checkpoint(
-        cls, out_dir: str | os.PathLike, device: str | torch.device = "auto"
+        cls, out_dir: str | os.PathLike | Checkpoint, device: str | torch.device = "auto"
     ) -> ActionChunkPolicy:
         """The policy of a training checkpoint (``<out_dir>/checkpoints/last.pt``, or
-        ``prev.pt`` with a warning when ``last.pt`` is unusable, or a ``.pt`` file) with its
-        weights; ``learn(..., out_dir=out_dir, resume=True)`` then continues the run."""
-        ckpt = load_checkpoint(out_dir)
+        ``prev.pt`` with a warning when ``last.pt`` is unusable, or a ``.pt`` file, or a
+        :class:`~oneact_gym.policies.checkpoint.Checkpoint` already loaded) with its weights;
+        ``learn(..., out_dir=out_dir, resume=True)`` then continues the run."""
+        ckpt = out_dir if isinstance(out_dir, Checkpoint) else load_checkpoint(out_dir)
         policy = cls.from_record(ckpt.record, device=device)
         policy.model.load_state_dict(ckpt.state["model"])
         policy.num_timesteps = ckpt.step

@@ -19,6 +19,7 @@ import os
 import shutil
 import warnings
 import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,7 @@ __all__ = [
     "load_checkpoint",
     "previous_checkpoint_path",
     "restore_rng_state",
+    "resume_differences",
     "rng_state",
     "save_checkpoint",
 ]
@@ -218,3 +220,43 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
         f"checkpoint: restore a copy of the folder, or start a new run in another --out "
         f"(or delete {last.parent}) without resume"
     )
+
+
+def resume_differences(
+    ckpt: Checkpoint,
+    *,
+    config: Mapping[str, Any] | None = None,
+    seed: int | None = None,
+    val_fraction: float | None = None,
+) -> dict[str, tuple[Any, Any]]:
+    """``setting -> (given, the checkpoint's)`` for each given setting a resumed run could not
+    honour because the checkpoint's differs; empty when resuming changes nothing asked for.
+
+    Args:
+        ckpt: the checkpoint to continue.
+        config: :class:`~oneact_gym.policies.config.ACTConfig` fields (all or some, as
+            ``to_dict()`` writes them); each is compared with the checkpoint's config.
+        seed: the training seed.
+        val_fraction: compared by the validation split it draws with the checkpoint's seed
+            (0.1 and 0.15 of 10 episodes are the same split).
+    """
+    from oneact_gym.policies.dataset import split_episode_ids
+
+    out: dict[str, tuple[Any, Any]] = {}
+    saved = ckpt.state["config"]
+    for key, value in (config or {}).items():
+        if key in saved and saved[key] != value:
+            out[key] = (value, saved[key])
+    saved_seed = int(ckpt.state.get("seed", ckpt.record.get("seed", 0)))
+    if seed is not None and int(seed) != saved_seed:
+        out["seed"] = (int(seed), saved_seed)
+    if val_fraction is not None:
+        train_ids, val_ids = ckpt.state["train_ids"], ckpt.state["val_ids"]
+        n = len(train_ids) + len(val_ids)
+        _, want = split_episode_ids(n, float(val_fraction), saved_seed)
+        if not torch.equal(want.cpu(), torch.as_tensor(val_ids).cpu()):
+            out["val_fraction"] = (
+                f"{val_fraction} ({len(want)} of {n} episodes)",
+                f"{len(val_ids)} of {n} episodes",
+            )
+    return out

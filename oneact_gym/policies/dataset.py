@@ -28,7 +28,7 @@ from torch import Tensor
 
 from oneact_gym.data import Episode, list_episodes, read_episode, read_meta
 
-__all__ = ["ChunkBatch", "ChunkDataset", "MIN_STD", "normalization_stats"]
+__all__ = ["ChunkBatch", "ChunkDataset", "MIN_STD", "normalization_stats", "split_episode_ids"]
 
 #: lower clip of every normalisation std (ACT's 1e-2, here in metres)
 MIN_STD = 1e-2
@@ -110,6 +110,21 @@ def normalization_stats(
             "std": np.maximum(x.std(axis=0), min_std).astype(np.float32),
         }
     return out
+
+
+def split_episode_ids(n: int, val_fraction: float, seed: int = 0) -> tuple[Tensor, Tensor]:
+    """The random split of ``n`` episodes :meth:`ChunkDataset.split` draws: ``(train_ids,
+    val_ids)``, ``round(val_fraction * n)`` of them (at least 1 when ``val_fraction > 0`` and
+    ``n >= 2``, at most ``n - 1``) for validation."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    n_val = int(round(val_fraction * n))
+    if val_fraction > 0 and n >= 2:
+        n_val = max(1, n_val)
+    n_val = min(n_val, n - 1)
+    g = torch.Generator().manual_seed(int(seed))
+    perm = torch.randperm(n, generator=g)
+    return perm[n_val:].sort().values, perm[:n_val].sort().values
 
 
 class ChunkDataset:
@@ -303,16 +318,7 @@ class ChunkDataset:
         ``round(val_fraction * n)`` episodes (at least 1 when ``val_fraction > 0`` and there are
         two or more episodes) go to validation; the rest train.
         """
-        if not 0.0 <= val_fraction < 1.0:
-            raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
-        n = self.n_episodes
-        n_val = int(round(val_fraction * n))
-        if val_fraction > 0 and n >= 2:
-            n_val = max(1, n_val)
-        n_val = min(n_val, n - 1)
-        g = torch.Generator().manual_seed(int(seed))
-        perm = torch.randperm(n, generator=g)
-        return perm[n_val:].sort().values, perm[:n_val].sort().values
+        return split_episode_ids(self.n_episodes, val_fraction, seed)
 
     # ------------------------------------------------------------------ sampling
     def gather(self, episode: Tensor, start: Tensor, chunk_size: int) -> ChunkBatch:
