@@ -122,7 +122,7 @@ def check_policy_record(record: Any, where: str) -> ACTConfig:
     and range, sizes against sane bounds (:data:`oneact_gym.policies.config.MAX_SIZES`,
     :data:`MAX_IO_DIM`), and ``io`` / ``stats`` against ``config``.
     """
-    from oneact_gym.policies.serialization import check_record
+    from oneact_gym.policies._format import check_record
 
     if not isinstance(record, Mapping):
         raise _fail(where, "the record", f"must be a JSON object, got a {type(record).__name__}")

@@ -33,6 +33,7 @@ import torch
 from oneact_gym._dirswap import fsync_dir, replace_folder
 from oneact_gym._inputs import read_text
 from oneact_gym._io import atomic_write, atomic_write_text
+from oneact_gym.policies._format import FORMAT_NAME, FORMAT_VERSION, check_record
 
 __all__ = [
     "CONFIG_FILE",
@@ -50,8 +51,6 @@ __all__ = [
     "write_policy_folder",
 ]
 
-FORMAT_NAME = "oneact-gym-act-policy"
-FORMAT_VERSION = 1
 CONFIG_FILE = "policy.json"
 WEIGHTS_FILE = "weights.pt"
 
@@ -63,21 +62,6 @@ def sha256_file(path: str | os.PathLike) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def check_record(record: Mapping[str, Any]) -> None:
-    """Raise ``ValueError`` (with the fix) unless ``record`` is a policy record this version
-    reads."""
-    if record.get("format") != FORMAT_NAME:
-        raise ValueError(f"not a {FORMAT_NAME} record (format={record.get('format')!r})")
-    version = record.get("format_version", -1)
-    if not isinstance(version, int) or isinstance(version, bool):
-        raise ValueError(f"format_version must be an integer, got {version!r:.60}")
-    if version > FORMAT_VERSION or version < 1:
-        raise ValueError(
-            f"policy format version {version} is not supported (this oneact-gym reads "
-            f"1..{FORMAT_VERSION}): upgrade oneact-gym"
-        )
 
 
 def save_tensors(obj: Any, path: str | os.PathLike) -> None:
