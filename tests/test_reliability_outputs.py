@@ -36,7 +36,7 @@ from oneact_gym.cli import main
 from oneact_gym.policies.synthetic import write_synthetic_dataset
 
 TINY_SET = ["--set", "hidden_dim=32", "n_heads=2", "dim_feedforward=64", "chunk_size=8"]
-PUSH_DEMO = Path(__file__).parents[1] / "oneact_gym" / "demos" / "push.json"
+PUSH_DEMO = Path(__file__).parents[1] / "oneact_gym" / "demo" / "bundled" / "push.json"
 
 
 def _sha(path: Path) -> str:

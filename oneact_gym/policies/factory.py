@@ -40,7 +40,7 @@ def load_chunk_policy(path: str | os.PathLike, device: str) -> tuple[Any, dict, 
         return policy, policy.env_kwargs(), policy.weights_key(), f"LeRobot {policy.config.type}"
     import tempfile
 
-    from oneact_gym._outputs import snapshot_folder
+    from oneact_gym._outputs import OutputInUseError, snapshot_folder
     from oneact_gym.policies.action_chunk_policy import ActionChunkPolicy
     from oneact_gym.policies.serialization import resolve_saved
 
@@ -48,11 +48,16 @@ def load_chunk_policy(path: str | os.PathLike, device: str) -> tuple[Any, dict, 
     # a training may be rewriting the folder (best/ at each better validation): the policy,
     # its record and the cache key must all come from one save of it
     with tempfile.TemporaryDirectory(prefix=".oneact-gym-eval-") as tmp:
-        snap = snapshot_folder(folder, tmp, _weights_match_record)
+        try:
+            snap = snapshot_folder(folder, tmp, _weights_match_record, tries=25)
+        except OutputInUseError:
+            # never consistent: a folder whose files disagree for good (the loader says how),
+            # or one rewritten without pause (the loader reads it through one handle)
+            snap = folder
         try:
             ours = ActionChunkPolicy.load(snap, device=device)
         except (OSError, ValueError) as exc:  # name the user's folder, not the copy
-            if str(snap) not in str(exc):
+            if snap == folder or str(snap) not in str(exc):
                 raise
             raise ValueError(str(exc).replace(str(snap), str(folder))) from None
     cfg = ours.config
