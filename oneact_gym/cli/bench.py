@@ -148,6 +148,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     _add_policy_arguments(parser)
     parser.add_argument("--list-variants", action="store_true", help="print the variants and exit")
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="ACTConfig fields changed from the preset in every model, values as JSON (e.g. "
+        "--set aux_scene_weight=1.0); part of each model's key",
+    )
     add_backend_arguments(parser)
     parser.add_argument(
         "--no-progress", action="store_true", help="hide progress bars (stage lines stay)"
@@ -186,6 +194,7 @@ def bench_config(args: argparse.Namespace) -> BenchConfig:
     """
     from dataclasses import replace
 
+    from oneact_gym.cli._args import act_overrides
     from oneact_gym.experiments.bench.grid import BUDGETS, PRESET_BENCH_STEPS
     from oneact_gym.tasks import task_names
 
@@ -202,6 +211,10 @@ def bench_config(args: argparse.Namespace) -> BenchConfig:
         and budget.steps == PRESET_BENCH_STEPS[str(budget.preset)]
     ):
         changes.setdefault("steps", None)
+    if getattr(args, "set", None):
+        changes["act_overrides"] = act_overrides(
+            args.set, reserved={"cameras": "--obs", "image_size": "--image-size"}
+        )
     return replace(budget, **changes)
 
 

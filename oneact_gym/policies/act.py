@@ -297,6 +297,10 @@ class ACTModel(nn.Module):
         self.decoder = _Decoder(c.n_decoder_layers, d, c.n_heads, c.dim_feedforward, c.dropout)
         self.action_head = nn.Linear(d, action_dim)
         self._reset_parameters()
+        # --- auxiliary scene head (training only; built after the initialisation above, so it
+        # draws its initial weights last and a model without it starts exactly as before)
+        self.aux_scene_dim = scene_dim if (config.aux_scene_weight > 0 and self.cameras) else 0
+        self.aux_scene_head = nn.Linear(d, self.aux_scene_dim) if self.aux_scene_dim else None
 
     def _build_keypoints(self, n_backbones: int, channels: int, d: int) -> None:
         """Spatial-softmax heads (one per backbone), the keypoints -> token projection and one
@@ -392,7 +396,8 @@ class ACTModel(nn.Module):
         actions: Tensor | None = None,
         is_pad: Tensor | None = None,
         z: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor | None, Tensor | None]:
+        return_aux: bool = False,
+    ) -> tuple[Tensor, ...]:
         """Predict a normalised action chunk.
 
         Args:
@@ -404,10 +409,13 @@ class ACTModel(nn.Module):
             is_pad: (B, H) bool, True where ``actions`` is padding past the episode's end.
             z: (B, latent_dim) latent to decode from when no actions are given (a sample of the
                 CVAE prior, for policies that sample chunks); ``None``: z = 0.
+            return_aux: also return the auxiliary scene prediction (B, scene_dim), normalised
+                (``None`` for a model without the head): training only.
 
         Returns:
             ``(chunk, mu, logvar)``: chunk (B, H, action_dim); mu/logvar (B, latent_dim) or
-            ``None`` when no actions were given.
+            ``None`` when no actions were given; ``(chunk, mu, logvar, scene)`` with
+            ``return_aux``.
         """
         B = state.shape[0]
         mu = logvar = None
@@ -426,11 +434,15 @@ class ACTModel(nn.Module):
                 raise ValueError("this model reads the scene vector: pass scene=")
             tokens.append(self.scene_proj(scene)[:, None])
         pos = [self.low_pos.expand(B, -1, -1)]
+        aux = None
         if self.cameras:
             if images is None:
                 raise ValueError(f"this model reads cameras {self.cameras}: pass images=")
-            tokens.append(self._image_tokens(images))
+            image_tokens = self._image_tokens(images)
+            tokens.append(image_tokens)
             pos.append(self.image_pos.expand(B, -1, -1))
+            if return_aux and self.aux_scene_head is not None:
+                aux = self.aux_scene_head(image_tokens.mean(dim=1))
         src = torch.cat(tokens, dim=1)
         src_pos = torch.cat(pos, dim=1)
         if src.shape[1] != src_pos.shape[1]:
@@ -441,4 +453,6 @@ class ACTModel(nn.Module):
         memory = self.encoder(src, src_pos)
         query_pos = self.query_embed.expand(B, -1, -1)
         out = self.decoder(torch.zeros_like(query_pos), query_pos, memory, src_pos)
+        if return_aux:
+            return self.action_head(out), mu, logvar, aux
         return self.action_head(out), mu, logvar

@@ -372,19 +372,29 @@ class ActionChunkPolicy:
         With ``use_posterior=False`` the CVAE encoder is skipped and z = 0 (the inference path;
         used for validation), so ``kl`` is 0.
 
+        With ``config.aux_scene_weight > 0`` the total also holds that weight times the L1 error
+        of the auxiliary scene prediction from the images (``"aux_scene"``, normalised units).
+
         Returns:
-            ``{"l1", "kl", "total"}`` scalar tensors.
+            ``{"l1", "kl", "total"}`` (and ``"aux_scene"``) scalar tensors.
         """
         inputs = self.model_inputs(batch)
         target = self.processor.normalize("action", batch.action)
+        aux_w = self.config.aux_scene_weight
+        extra = {"return_aux": True} if aux_w > 0 else {}
         if use_posterior:
-            pred, mu, logvar = self.model(**inputs, actions=target, is_pad=batch.is_pad)
-            kl = kl_divergence(mu, logvar)
+            out = self.model(**inputs, actions=target, is_pad=batch.is_pad, **extra)
+            kl = kl_divergence(out[1], out[2])
         else:
-            pred, _, _ = self.model(**inputs)
-            kl = pred.new_zeros(())
-        l1 = masked_l1(pred, target, batch.is_pad)
-        return {"l1": l1, "kl": kl, "total": l1 + self.config.kl_weight * kl}
+            out = self.model(**inputs, **extra)
+            kl = out[0].new_zeros(())
+        l1 = masked_l1(out[0], target, batch.is_pad)
+        losses = {"l1": l1, "kl": kl, "total": l1 + self.config.kl_weight * kl}
+        if aux_w > 0 and out[3] is not None:
+            scene = self.processor.normalize("scene", batch.scene)
+            losses["aux_scene"] = torch.nn.functional.l1_loss(out[3], scene)
+            losses["total"] = losses["total"] + aux_w * losses["aux_scene"]
+        return losses
 
     @writes_output("out_dir", main_only=True)  # one writer per --out; rank 0 only
     def learn(

@@ -117,6 +117,11 @@ class ACTConfig:
         n_keypoints: spatial-softmax keypoints per camera (``"keypoints"``, ``"camera"``).
         random_shift: training-only augmentation: shift each training image by up to this many
             pixels (edge-padded random crop, DrQ); 0 = off. Never applied at inference.
+        aux_scene_weight: weight of an auxiliary L1 loss that predicts the normalised scene
+            vector (object and goal positions, stored in every episode) from the pooled image
+            tokens; 0 = off. Training-time supervision only (sim-only information, which the
+            paper did not use): the scene is never an input, and the policy runs from cameras
+            and joints alone. Needs cameras.
     """
 
     chunk_size: int = 25
@@ -145,6 +150,7 @@ class ACTConfig:
     image_tokens: str = "grid"
     n_keypoints: int = 32
     random_shift: int = 0
+    aux_scene_weight: float = 0.0
 
     def __post_init__(self) -> None:
         # normalise container types first so JSON round trips compare equal
@@ -215,6 +221,16 @@ class ACTConfig:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
         if not (math.isfinite(self.kl_weight) and self.kl_weight >= 0):
             raise ValueError(f"kl_weight must be finite and >= 0, got {self.kl_weight}")
+        _check_real("aux_scene_weight", self.aux_scene_weight)
+        if not (math.isfinite(self.aux_scene_weight) and self.aux_scene_weight >= 0):
+            raise ValueError(
+                f"aux_scene_weight must be finite and >= 0, got {self.aux_scene_weight}"
+            )
+        if self.aux_scene_weight > 0 and not self.cameras:
+            raise ValueError(
+                "aux_scene_weight > 0 predicts the scene from the camera images: it needs "
+                "cameras (a state policy reads the scene itself)"
+            )
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ValueError(f"lr must be > 0, got {self.lr}")
         if not (math.isfinite(self.lr_backbone) and self.lr_backbone >= 0):

@@ -135,6 +135,9 @@ class BenchConfig:
             else 96).
         device: torch device (``"auto"``, ``"cpu"``, ``"cuda"``, ``"cuda:N"``).
         workers: augmentation processes.
+        act_overrides: :class:`~oneact_gym.policies.ACTConfig` fields changed from the preset
+            in every model (``bench --set KEY=VALUE``; part of each model's stage key, so a
+            bench folder never mixes models of two settings).
     """
 
     tasks: tuple[str, ...] = field(default_factory=table1_tasks)
@@ -154,6 +157,7 @@ class BenchConfig:
     image_size: int | None = None
     device: str = "auto"
     workers: int = 1
+    act_overrides: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.tasks:
@@ -164,6 +168,14 @@ class BenchConfig:
             self.preset = default_preset(self.obs)[0]
         if self.image_size is None:
             self.image_size = PRESET_IMAGE_SIZE.get(str(self.preset), 96)
+        self.act_overrides = dict(self.act_overrides)
+        if self.act_overrides and self.preset is not None:
+            from oneact_gym.envs.cameras import CAMERA_NAMES
+            from oneact_gym.policies.config import make_config
+
+            # unknown or invalid --set fields fail here, before any work
+            make_config(str(self.preset), cameras=() if self.obs == "state" else CAMERA_NAMES,
+                        image_size=self.image_size, **self.act_overrides)  # fmt: skip
         try:
             self.tasks = tuple(canonical_task_name(t) for t in self.tasks)
         except ValueError:
@@ -412,6 +424,7 @@ def _run_model(
         tb_log_name=f"{task}_{tag}",
         progress_bar=progress_bar,
         dataset_key=f"{ds.fingerprint()}:{n_demos}",
+        act_overrides=config.act_overrides,
     )
     del ds  # the evaluation does not need the episodes in memory
     trained = "cached" if tinfo["skipped"] else f"trained in {tinfo['wall_time_s']:.0f} s"
