@@ -148,14 +148,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     _add_policy_arguments(parser)
     parser.add_argument("--list-variants", action="store_true", help="print the variants and exit")
-    parser.add_argument(
-        "--set",
-        nargs="*",
-        default=[],
-        metavar="KEY=VALUE",
-        help="ACTConfig fields changed from the preset in every model, values as JSON (e.g. "
-        "--set aux_scene_weight=1.0); part of each model's key",
-    )
+    _add_set_argument(parser)
     add_backend_arguments(parser)
     parser.add_argument(
         "--no-progress", action="store_true", help="hide progress bars (stage lines stay)"
@@ -182,6 +175,17 @@ def _add_policy_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-grid",
         action="store_true",
         help="with --policy: evaluate only the given policies (no grid models are trained)",
+    )
+
+
+def _add_set_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="ACTConfig fields changed from the preset in every model, values as JSON (e.g. "
+        "--set aux_scene_weight=1.0); part of each model's key",
     )
 
 
