@@ -339,12 +339,13 @@ def _weak_policy(cfg: RunConfig, out: Path, dataset: Any) -> Any:
     """The weaker policy a mode like ``bid`` contrasts with: the same data and seed trained for
     :data:`~oneact_gym.experiments.bench.execution_models.EARLY_FRACTION` of the steps
     (``OUT/model_early``); ``None`` when no mode of the run needs one."""
-    if not any(get_mode(m).needs_weak_policy for m in cfg.modes):
+    needs = [m for m in cfg.modes if get_mode(m).needs_weak_policy]
+    if not needs:
         return None
     from oneact_gym.experiments.bench.execution_models import EARLY_FRACTION, early_steps
 
     steps = early_steps(int(cfg.steps), EARLY_FRACTION)
-    _log(f"      weak policy for {', '.join(cfg.modes)}: {steps} steps -> model_early", cfg.verbose)
+    _log(f"      weak policy for {', '.join(needs)}: {steps} steps -> model_early", cfg.verbose)
     weak, _ = ensure_policy(
         dataset, out / "model_early", steps, preset=str(cfg.preset), seed=cfg.seed,
         device=cfg.device, progress_bar=cfg.progress_bar,
