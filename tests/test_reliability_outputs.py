@@ -381,6 +381,28 @@ def test_a_second_writer_of_each_command_is_refused_naming_the_holder(
         assert not lock_file_for(tmp_path / name, folder=False).exists()
 
 
+def test_demo_trim_and_show_refuse_a_second_writer_of_their_file(tmp_path):
+    """demo trim --out and demo show --png take the output file's lock like record does."""
+    demo = tmp_path / "demo.json"
+    shutil.copy(PUSH_DEMO, demo)
+    for argv, out in (
+        (["demo", "trim", str(demo), "--out"], tmp_path / "t.json"),
+        (["demo", "show", str(demo), "--png"], tmp_path / "d.png"),
+    ):
+        holder = _hold(out, folder=False)
+        try:
+            r = _cli(*argv, str(out))
+        finally:
+            _kill9(holder)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1, r.stderr
+        assert f"is being written by pid {holder.pid}" in lines[0], lines[0]
+        assert not out.exists()
+        r = _cli(*argv, str(out))  # the killed holder's lock is taken over
+        assert r.returncode == 0, r.stderr
+        assert out.is_file() and not lock_file_for(out, folder=False).exists()
+
+
 def test_two_augments_on_one_folder(tmp_path):
     """The second is refused at once (it used to delete the first one's temp file); the first
     goes on, and stopped later leaves a valid dataset."""

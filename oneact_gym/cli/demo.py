@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from oneact_gym._outputs import refuse_overlap
+from oneact_gym._outputs import output_lock, refuse_overlap
 from oneact_gym.cli._args import UserError, check_input_file, check_output_file, positive_float
 
 __all__ = ["add_arguments", "run"]
@@ -58,12 +58,14 @@ def run(args: argparse.Namespace) -> int:
         refuse_overlap([("--png", png)], [("DEMO", args.demo)])
         check_output_file(png, "--png")
         print(summary(demo))
-        print(f"picture: {plot_demo(demo, png)}")
+        with output_lock(png, folder=False):  # one writer per picture
+            print(f"picture: {plot_demo(demo, png)}")
         return 0
     refuse_overlap([("--out", args.out)], [("DEMO", args.demo)])
     check_output_file(args.out)
     trimmed = trim_idle(demo, args.tolerance_m)
-    trimmed.save(args.out)
+    with output_lock(args.out, folder=False):  # one writer per trimmed demo
+        trimmed.save(args.out)
     cut = trimmed.metadata["trimmed"]
     print(
         f"saved {args.out}: {len(trimmed)} of {len(demo)} samples ({cut['dropped_start']} idle "
