@@ -299,6 +299,7 @@ def _train(args: argparse.Namespace, out: Path, data: Path, tb: Path | None) -> 
     )
     print(
         f"trained {r.steps} steps ({r.steps_this_call} now, {r.wall_time_s:.0f} s); "
-        f"{best}; policy: {out / 'best'}; TensorBoard: {r.run_dir}"
+        f"{best}; policy: {out / 'best'}"
+        + (f"; TensorBoard: {r.run_dir}" if r.run_dir is not None else "")
     )
     return 0

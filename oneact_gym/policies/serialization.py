@@ -32,7 +32,7 @@ import torch
 
 from oneact_gym._dirswap import fsync_dir, replace_folder
 from oneact_gym._inputs import read_text
-from oneact_gym._io import atomic_write, atomic_write_text
+from oneact_gym._io import atomic_write, atomic_write_text, disk_full_as_oserror
 from oneact_gym.policies._format import FORMAT_NAME, FORMAT_VERSION, check_record
 
 __all__ = [
@@ -98,10 +98,12 @@ def write_policy_folder(
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".policy.", suffix=".tmp", dir=path.parent))
     try:
-        _write_file(tmp / WEIGHTS_FILE, lambda fh: torch.save(state, fh))
+        with disk_full_as_oserror(path / WEIGHTS_FILE):  # the file named, not its temporary
+            _write_file(tmp / WEIGHTS_FILE, lambda fh: torch.save(state, fh))
         full = {**record, "weights_sha256": sha256_file(tmp / WEIGHTS_FILE)}
         text = json.dumps(full, indent=2) + "\n"
-        _write_file(tmp / CONFIG_FILE, lambda fh: fh.write(text.encode("utf-8")))
+        with disk_full_as_oserror(path / CONFIG_FILE):
+            _write_file(tmp / CONFIG_FILE, lambda fh: fh.write(text.encode("utf-8")))
         mode = path.stat().st_mode & 0o7777 if path.is_dir() else 0o777 & ~_umask()
         os.chmod(tmp, mode)
         fsync_dir(tmp)
