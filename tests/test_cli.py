@@ -550,3 +550,29 @@ def test_sigterm_during_augment_leaves_a_dataset_that_resumes(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     done = _cli("augment", "--task", "push", "--demos", "3", "--out", str(out), module="oneact_gym")
     assert done.returncode == 0, done.stderr
+
+
+def test_a_command_is_one_module_and_one_line_in_commands(tmp_path, monkeypatch, capsys):
+    """docs/architecture.md, "Where to add: a command": a module with ``add_arguments`` and
+    ``run``, one ``COMMANDS`` line; it is listed, parses its options, returns its status and
+    reports a ``UserError`` on one line."""
+    from oneact_gym.cli import Command
+
+    (tmp_path / "hello_cmd.py").write_text(
+        "from oneact_gym.cli import UserError\n"
+        "def add_arguments(p):\n"
+        "    p.add_argument('--times', type=int, default=1, help='how often')\n"
+        "def run(args):\n"
+        "    if args.times < 0:\n"
+        "        raise UserError('--times must be >= 0')\n"
+        "    print('hello ' * args.times)\n"
+        "    return 3\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(COMMANDS, "hello", Command("hello_cmd", "say hello"))
+    assert "hello" in build_parser().format_help()
+    assert main(["hello", "--times", "2"]) == 3
+    assert capsys.readouterr().out.strip() == "hello hello"
+    assert main(["hello", "--times", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["oneact-gym hello: error: --times must be >= 0"]
