@@ -323,9 +323,9 @@ def _generate_locked(
         if not need:
             return _report(out, have, 0, 0, t0, workers)
         if progress_bar:
-            from tqdm.auto import tqdm
+            from oneact_gym._progress import progress
 
-            bar = tqdm(total=need, desc=desc, unit="demo")
+            bar = progress(total=need, desc=desc, unit="demo")
         attempts = range(point.next_attempt, point.next_attempt + budget)
         if pool is not None:
             results = pool.imap((a, attempt_seed(seed, a)) for a in attempts)

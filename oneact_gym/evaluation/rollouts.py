@@ -447,9 +447,9 @@ def evaluate_success(
     t0 = time.perf_counter()
     bar = None
     if progress_bar:
-        from tqdm import tqdm
+        from oneact_gym._progress import progress
 
-        bar = tqdm(total=n_episodes, desc=desc, unit="ep", leave=False)
+        bar = progress(total=n_episodes, desc=desc, unit="ep", leave=False)
     book = _Episodes(n_episodes, seed)
     # more envs than episodes: the spare ones would never be reset, so they are not driven
     slots = _Slots(envs[:n_episodes], book, video_dir, n_video_episodes, video_prefix, bar)

@@ -433,9 +433,9 @@ class ProgressCallback(BaseCallback):
         s = self.state
         assert s is not None
         if self.progress_bar:
-            from tqdm import tqdm
+            from oneact_gym._progress import progress
 
-            self._bar = tqdm(
+            self._bar = progress(
                 total=s.total_steps, initial=s.step, desc="train ACT", unit="step", leave=False
             )
         self._t0 = time.perf_counter()

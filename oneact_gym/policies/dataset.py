@@ -238,9 +238,9 @@ class ChunkDataset:
             )
         it: Any = files
         if progress:
-            from tqdm import tqdm
+            from oneact_gym._progress import progress as progress_bar
 
-            it = tqdm(files, desc=f"loading {path.name}", unit="ep", leave=False)
+            it = progress_bar(files, desc=f"loading {path.name}", unit="ep", leave=False)
         episodes = [read_episode(f, load_images=bool(cameras)) for f in it]
         return cls(episodes, cameras=cameras, task=meta.get("task"), source=source)
 

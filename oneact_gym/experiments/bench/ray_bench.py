@@ -173,9 +173,9 @@ def fill_grid(
     say(f"[bench] ray: {len(refs)} model task(s) submitted")
     bar = None
     if progress_bar and refs:
-        from tqdm.auto import tqdm
+        from oneact_gym._progress import progress
 
-        bar = tqdm(total=len(refs), desc="bench models (ray)", unit="model")
+        bar = progress(total=len(refs), desc="bench models (ray)", unit="model")
     done, waiting = 0, list(refs)
     try:
         while waiting:
