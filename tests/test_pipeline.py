@@ -62,6 +62,12 @@ def test_results_json_contract(tiny_run):
         assert 0.0 <= lo <= r["success_rate"] <= hi <= 1.0
     assert data["wall_time_s"] > 0
     assert payload["modes"] == data["modes"]
+    # this call's time per stage, in the order they ran, adding up to (almost) the wall time
+    times = data["time_s"]
+    assert list(times) == ["augment", "train", "evaluate", "report"]
+    assert all(t >= 0 for t in times.values())
+    assert 0.9 * data["wall_time_s"] <= sum(times.values()) <= data["wall_time_s"]
+    assert "(augment " in (out / "results.md").read_text()
 
 
 def test_report_folder(tiny_run):
@@ -107,6 +113,7 @@ def test_cli_run_resumes_and_prints_summary(tiny_run):
     )
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1].startswith("oneact-gym run push: 3 demos")
+    assert r.stdout.strip().splitlines()[-2].startswith("time: augment ")
     assert json.loads((out / "results.json").read_text())["modes"] == first["modes"]
     # --no-progress hides the bars only: a log file still shows each stage
     assert "[2/4] train" in r.stdout and r.stdout.count("(cached)") == 2

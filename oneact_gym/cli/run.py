@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         args.set,
         reserved={"cameras": "--obs", "image_size": "--image-size"},
     )
-    from oneact_gym.experiments.run import RunConfig, run_pipeline, summary_line
+    from oneact_gym.experiments.run import RunConfig, run_pipeline, summary_line, time_breakdown
     from oneact_gym.policies.devices import set_torch_threads
 
     cfg = RunConfig(
@@ -172,5 +172,7 @@ def run(args: argparse.Namespace) -> int:
 
             cfg = replace(cfg, workers=ray_backend.cpus())
         payload = run_pipeline(cfg)
+    if not args.quiet:
+        print(f"time: {time_breakdown(payload)} (wall {payload['wall_time_s']:.0f} s)")
     print(summary_line(payload))
     return 0

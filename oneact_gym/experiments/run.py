@@ -403,8 +403,15 @@ def _report(
     out: Path,
     results: Mapping[str, Any],
     stages: Mapping[str, Any],
-    wall: float,
+    times: dict[str, float],
+    t0: float,
 ) -> dict[str, Any]:
+    t_report = time.perf_counter()
+    csv_text, md_rows = _mode_table(results)
+    atomic_write_text(out / "results.csv", csv_text)
+    _plot_modes(results, out / "success_by_mode.png", f"{cfg.task}, {plural(cfg.n_demos, 'demo')}")
+    times["report"] = time.perf_counter() - t_report  # the tables and the plot
+    wall = time.perf_counter() - t0
     cfg_dict = _config_dict(cfg)
     payload = {
         "task": cfg.task,
@@ -422,20 +429,18 @@ def _report(
             for m, r in results.items()
         },
         "wall_time_s": wall,
+        "time_s": dict(times),
         "stages": dict(stages),
         "config": cfg_dict,
     }
-    csv_text, md_rows = _mode_table(results)
-    atomic_write_text(out / "results.csv", csv_text)
     md = (
         f"# oneact-gym run: {cfg.task}, {plural(cfg.n_demos, 'demo')}, {cfg.obs} input\n\n"
         f"ACT preset `{cfg.preset}` ({cfg.preset_reason}), {cfg.steps} training steps, "
         f"{plural(cfg.episodes, 'evaluation episode')} per mode "
         f"(scene seeds {cfg.eval_seed}..), K_pos {cfg.k_pos}.\n\n"
-        f"{md_rows}\nWall time of this call: {wall:.0f} s.\n"
+        f"{md_rows}\nWall time of this call: {wall:.0f} s ({time_breakdown(payload)}).\n"
     )
     atomic_write_text(out / "results.md", md)
-    _plot_modes(results, out / "success_by_mode.png", f"{cfg.task}, {plural(cfg.n_demos, 'demo')}")
     write_json(out / "results.json", payload)
     _log(f"[4/4] report: {out}/results.md", cfg.verbose)
     return payload
@@ -452,9 +457,11 @@ def run_pipeline(config: RunConfig) -> dict[str, Any]:
     """Run (or resume) every stage of the main job; returns the ``results.json`` dict.
 
     ``results.json``: ``{"task", "n_demos", "modes": {mode: {"success_rate", "n_episodes",
-    "ci95", "mean_episode_length", "mean_resets", "mean_k"}}, "wall_time_s", "stages",
-    "config"}``; ``wall_time_s`` is this call's wall time [s] (the end-to-end time on a fresh
-    folder) and ``stages`` the time of each stage when it last ran.
+    "ci95", "mean_episode_length", "mean_resets", "mean_k"}}, "wall_time_s", "time_s",
+    "stages", "config"}``; ``wall_time_s`` is this call's wall time [s] (the end-to-end time on
+    a fresh folder), ``time_s`` this call's time per stage [s] (``augment``, ``train``,
+    ``evaluate``, ``report``; printed by :func:`time_breakdown`) and ``stages`` the time of each
+    stage when it last ran.
 
     Raises:
         DatasetError: ``OUT/data`` holds a dataset made with another task, observation mode,
@@ -484,15 +491,28 @@ def run_pipeline(config: RunConfig) -> dict[str, Any]:
         aug.close()
     write_json(out / "dataset_meta.json", read_meta(data_dir))
     write_json(out / "stages.json", stages)
+    times = {"augment": time.perf_counter() - t0}  # this call's time per stage [s]
+    t = time.perf_counter()
     policy, trained_steps, dataset = _train(cfg, out, data_dir, stages)
     write_json(out / "stages.json", stages)
-    results = _evaluate(cfg, out, policy, trained_steps, stages, _weak_policy(cfg, out, dataset))
+    weak = _weak_policy(cfg, out, dataset)
+    times["train"] = time.perf_counter() - t
+    t = time.perf_counter()
+    results = _evaluate(cfg, out, policy, trained_steps, stages, weak)
     write_json(out / "stages.json", stages)
-    return _report(cfg, out, results, stages, time.perf_counter() - t0)
+    times["evaluate"] = time.perf_counter() - t
+    return _report(cfg, out, results, stages, times, t0)
 
 
 def _finite_or_none(x: float) -> float | None:
     return x if x == x and abs(x) != float("inf") else None
+
+
+def time_breakdown(payload: Mapping[str, Any]) -> str:
+    """``"augment 17 s, train 450 s, evaluate 36 s, report 1 s"``: this call's time per stage
+    (a stage found done by an earlier call costs only its check)."""
+    times = payload.get("time_s") or {}
+    return ", ".join(f"{name} {seconds:.0f} s" for name, seconds in times.items())
 
 
 def summary_line(payload: Mapping[str, Any]) -> str:
