@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -292,14 +293,16 @@ def _cases() -> list[Case]:
     # the other reproductions of issue 25
     c += [
         Case("augment", "item 1: rerun while another process has episode_1 open", lambda ws: ["augment", "--task", "push", "--demos", "4", "--no-progress", "--out", str(ws / "D_open")], lambda ws: [ws / "D_open"], lambda ws: [ws / "D_open"], kind="openep"),
+        Case("augment", "item 1: rerun over episodes of a newer format (valid checksums)", lambda ws: ["augment", "--task", "push", "--demos", "4", "--no-progress", "--out", str(ws / "D_new")], lambda ws: [ws / "D_new"], lambda ws: [ws / "D_new"], prepare=_newer_format),
+        Case("augment", "item 1: rerun over a truncated episode (proven damage)", lambda ws: ["augment", "--task", "push", "--demos", "4", "--no-progress", "--out", str(ws / "D_cut")], lambda ws: [], lambda ws: [ws / "D_cut"], prepare=_truncated),
         Case("eval", "item 5: policy.json hidden_dim = 1e9", lambda ws: ["eval", str(ws / "P_big"), "--episodes", "1", "--out", str(ws / "E_big")], lambda ws: [ws / "P_big"], lambda ws: [ws / "P_big"], prepare=lambda ws: _tamper(P(ws), ws / "P_big", "hidden_dim", 1e9)),
         Case("eval", "item 5: policy.json without 'stats'", lambda ws: ["eval", str(ws / "P_nostats"), "--episodes", "1", "--out", str(ws / "E_nostats")], lambda ws: [ws / "P_nostats"], lambda ws: [ws / "P_nostats"], prepare=lambda ws: _tamper(P(ws), ws / "P_nostats", "stats", None)),
         Case("hardware", "item 6: nullspace_stiffness = nan", lambda ws: ["hardware", "check", "--config", str(ws / "robot_nan.toml"), "--seconds", "0"], lambda ws: [ws / "robot_nan.toml"], lambda ws: [ws / "robot_nan.toml"]),
         Case("eval", "item 8: a push policy on pick_and_place", lambda ws: ["eval", str(P(ws)), "--task", "pick_and_place", "--episodes", "1", "--out", str(ws / "E_pnp")], lambda ws: [P(ws)], lambda ws: [P(ws)]),
         Case("run", "item 9: MUJOCO_GL=egl, fetch_push", lambda ws: ["run", "--task", "fetch_push", "--demos", "2", "--steps", "2", "--episodes", "1", "--modes", "none", "--out", str(ws / "egl")], lambda ws: [], lambda ws: [ws / "egl"], env={"MUJOCO_GL": "egl"}),
         Case("export", "item 10: a 250-byte OUT name", lambda ws: ["export", str(D(ws)), str(ws / ("r" * 245 + ".hdf5")), "--format", "robomimic"], lambda ws: [D(ws)], lambda ws: [ws / ("r" * 245 + ".hdf5")]),
-        Case("record", "item 10: events 'finish' at tick 1e9", lambda ws: ["record", "--device", f"events:{ws / 'far.events.jsonl'}", "--out", str(ws / "far.json")], lambda ws: [ws / "far.events.jsonl"], lambda ws: [ws / "far.json"], prepare=_far_events),
-        Case("record", "item 10: a non-UTF-8 events file", lambda ws: ["record", "--device", f"events:{ws / 'bad.events.jsonl'}", "--out", str(ws / "bad.json")], lambda ws: [ws / "bad.events.jsonl"], lambda ws: [ws / "bad.json"], prepare=lambda ws: (ws / "bad.events.jsonl").write_bytes(EVENTS_HEADER.encode().replace(b"keyboard", b"key\xff"))),
+        Case("record", "item 10: events 'finish' at tick 1e9", lambda ws: ["record", "--device", f"events:{ws / 'far.events.jsonl'}", "--out", str(ws / "far_out.json")], lambda ws: [ws / "far.events.jsonl"], lambda ws: [ws / "far_out.json"], prepare=_far_events),
+        Case("record", "item 10: a non-UTF-8 events file", lambda ws: ["record", "--device", f"events:{ws / 'bad.events.jsonl'}", "--out", str(ws / "bad_out.json")], lambda ws: [ws / "bad.events.jsonl"], lambda ws: [ws / "bad_out.json"], prepare=lambda ws: (ws / "bad.events.jsonl").write_bytes(EVENTS_HEADER.encode().replace(b"keyboard", b"key\xff"))),
         Case("validate", "item 10: a folder where meta.json should be", lambda ws: ["validate", str(ws / "D_dirmeta")], lambda ws: [ws / "D_dirmeta"], lambda ws: [ws / "D_dirmeta"], prepare=_dir_meta),
     ]  # fmt: skip
     return c
@@ -332,6 +335,33 @@ def _far_events(ws: Path) -> None:
         EVENTS_HEADER + '{"tick": 10, "move": [1.0, 0.0, 0.0]}\n'
         '{"tick": 1000000000, "button": "finish"}\n'
     )
+
+
+def _newer_format(ws: Path) -> None:
+    """What a newer oneact-gym would write: the same episodes, valid checksums, version 2."""
+    code = textwrap.dedent(
+        """
+        import shutil, sys
+        from pathlib import Path
+        from oneact_gym.data.episodes import Episode, read_episode, write_episode
+        src, dst = Path(sys.argv[1]), Path(sys.argv[2])
+        shutil.rmtree(dst, ignore_errors=True)
+        shutil.copytree(src, dst)
+        for i in range(4):
+            ep = read_episode(dst / f"episode_{i}.hdf5")
+            attrs = {**ep.attrs, "version": 2}
+            write_episode(dst, i, Episode(ep.qpos, ep.action, ep.scene, attrs=attrs))
+        """
+    )
+    subprocess.run([sys.executable, "-c", code, str(ws / "D"), str(ws / "D_new")], check=True)
+
+
+def _truncated(ws: Path) -> None:
+    dst = ws / "D_cut"
+    shutil.rmtree(dst, ignore_errors=True)
+    shutil.copytree(ws / "D", dst)
+    ep = dst / "episode_2.hdf5"
+    ep.write_bytes(ep.read_bytes()[: ep.stat().st_size // 2])
 
 
 def _dir_meta(ws: Path) -> None:
@@ -414,6 +444,7 @@ def run_case(case: Case, ws: Path) -> list[str]:
 
 def _cell(text: str, width: int = 160) -> str:
     text = text.replace("|", "\\|").replace(str(Path.cwd()), ".")
+    text = re.sub(r"(.)\1{19,}", lambda m: f"{m.group(1)}x{len(m.group(0))}", text)  # r x245
     return text if len(text) <= width else text[: width - 3] + "..."
 
 
