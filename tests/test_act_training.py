@@ -423,9 +423,20 @@ def _signal_at(step, signum, times=1):
     return cb
 
 
+@pytest.fixture()
+def sigint_default():
+    """Python's own Ctrl-C handler for the test: a shell that starts pytest in the background
+    (``nohup ... &``) hands it SIGINT ignored, and training leaves an ignored signal alone."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 @pytest.mark.parametrize("k", [1, 8, 13])
 def test_ctrl_c_saves_a_checkpoint_and_resume_gives_the_uninterrupted_weights(
-    syn, uninterrupted, tmp_path, capsys, k
+    syn, uninterrupted, tmp_path, capsys, k, sigint_default
 ):
     import signal
 
@@ -465,7 +476,7 @@ def test_sigterm_saves_a_checkpoint_and_exits_143(syn, uninterrupted, tmp_path):
     assert _same_weights(again, uninterrupted)
 
 
-def test_a_second_ctrl_c_stops_at_once_without_saving(syn, tmp_path):
+def test_a_second_ctrl_c_stops_at_once_without_saving(syn, tmp_path, sigint_default):
     import signal
 
     _, ds = syn

@@ -502,7 +502,7 @@ def test_eval_of_a_folder_train_is_writing(tiny_data, tmp_path):
                   "--envs", "1", "--modes", "none", "--max-steps", "5")  # fmt: skip
         assert train.poll() is None  # best/ was being rewritten all along
     finally:
-        train.send_signal(signal.SIGINT)
+        train.send_signal(signal.SIGTERM)  # SIGINT may be ignored (nohup)
         train.communicate(timeout=120)
     assert ev.returncode == 0, ev.stderr
     assert "Traceback" not in ev.stderr and list((tmp_path / "ev").glob("none*.json"))
