@@ -9,6 +9,12 @@ demonstration (``DemoRecorder``), augmented (``DemoAugmentationEnv``), trained o
 
     python examples/custom_env.py --demos 30 --steps 600 --episodes 20
 
+Importing the module registers the task, so the CLI takes it too (``--import`` with the
+module's path; ``--save-demo`` writes the demonstration the commands need)::
+
+    python examples/custom_env.py --save-demo point_carry.json --demos 0
+    oneact-gym --import examples/custom_env.py run --task point_carry --demo point_carry.json
+
 Units: metres, 0.04 s control steps.
 """
 
@@ -49,10 +55,17 @@ class PointCarryEnv(gym.Env):
     def __init__(
         self,
         task: str = "point_carry",
+        obs_mode: str = "state",
+        image_size: int = 0,
         k_pos: float = 15.0,
         k_grip: float = 3.0,
         terminate_on_success: bool = True,
     ) -> None:
+        # the constructor contract (oneact_gym.envs.protocol.CONSTRUCTOR_KWARGS): the commands
+        # pass obs_mode, image_size, terminate_on_success and k_pos; this env has no cameras
+        if obs_mode != "state":
+            raise ValueError(f"PointCarryEnv has no cameras: obs_mode must be 'state', got "
+                             f"{obs_mode!r} (use --obs state)")  # fmt: skip
         from oneact_gym.tasks import get_task
 
         self.task_spec = get_task(task)
@@ -137,6 +150,9 @@ def register() -> TaskSpec:
     )
 
 
+SPEC = register()  # importing the module registers the task (what `oneact-gym --import` needs)
+
+
 def record_demo(env: gym.Env, seed: int = 0):
     """One demonstration through ``DemoRecorder``: reach, grasp, carry, release."""
     from oneact_gym.demo.recording import DemoRecorder
@@ -170,6 +186,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=600, help="training steps")
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes")
     parser.add_argument("--out", default=None, help="work folder (default: a temporary one)")
+    parser.add_argument("--save-demo", default=None, help="also write the demonstration here")
     args = parser.parse_args()
 
     from oneact_gym.wrappers import DemoAugmentationEnv, TemporalEnsembleWrapper
@@ -177,10 +194,16 @@ def main() -> None:
     from oneact_gym.evaluation import evaluate_success
     from oneact_gym.policies.action_chunk_policy import ActionChunkPolicy
 
-    spec = register()
+    spec = SPEC
     env = gym.make(spec.env_id, terminate_on_success=False)
-    check_task_env(env)  # raises, naming each missing piece, if the env does not fit
+    # raises, naming each missing piece, if the env does not fit; deep=True also steps it
+    # (same seed -> same trajectory, options place the bodies, info["is_success"])
+    check_task_env(env, deep=True)
     demo = record_demo(env)
+    if args.save_demo:
+        print(f"demonstration: {demo.save(args.save_demo)}")
+    if args.demos < 1:
+        return
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out or tmp)
         aug = DemoAugmentationEnv(env, demo)

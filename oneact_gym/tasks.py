@@ -7,6 +7,9 @@ layout of the envs and the dataset, and the bundled demonstrations.
 
 Adding a task = one :func:`register_task` call (below, or in your own package before you use
 the task) plus its env class, which implements :class:`oneact_gym.envs.protocol.TaskEnv`.
+Your own tasks reach the CLI, its worker processes and Ray tasks through an entry point of the
+group :data:`ENTRY_POINT_GROUP` (an installed package) or ``oneact-gym --import MODULE``
+(a module or ``.py`` file of your own): :func:`load_user_tasks`.
 
 Units: metres and control steps.
 """
@@ -14,19 +17,29 @@ Units: metres and control steps.
 from __future__ import annotations
 
 import dataclasses
+import importlib
+import importlib.util
+import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
 
 __all__ = [
+    "ENTRY_POINT_GROUP",
     "ENV_IDS",
     "EVAL_SEED",
+    "IMPORT_ENV",
     "TASKS",
     "TaskSpec",
     "canonical_task_name",
     "get_task",
+    "import_task_module",
+    "load_user_tasks",
     "register_envs",
     "register_task",
     "task_names",
@@ -200,7 +213,8 @@ def task_names() -> tuple[str, ...]:
 
 
 def canonical_task_name(name: Any) -> str:
-    """Map ``"pick-and-place"``, ``"Pick_And_Place"``, ... onto a registered name.
+    """Map ``"pick-and-place"``, ``"Pick_And_Place"``, ... onto a registered name (an unknown
+    name first loads the user's tasks: :func:`load_user_tasks`).
 
     Raises:
         ValueError: not a string, or no such task (the message lists the registered ones).
@@ -209,8 +223,105 @@ def canonical_task_name(name: Any) -> str:
         raise ValueError(f"task: expected a string, got {name!r}; use one of {task_names()}")
     key = name.strip().lower().replace("-", "_").replace(" ", "_")
     if key not in TASKS:
-        raise ValueError(f"task: unknown task {name!r}; use one of {task_names()}")
+        load_user_tasks()
+    if key not in TASKS:
+        raise ValueError(
+            f"task: unknown task {name!r}; use one of {task_names()} (a task of your own: "
+            f"oneact-gym --import MODULE, or an entry point of group {ENTRY_POINT_GROUP!r}; "
+            "docs/custom_env.md)"
+        )
     return key
+
+
+#: entry-point group of task plugins: each entry point names a module that registers its tasks
+#: when imported (or a callable, called once). In a package's ``pyproject.toml``:
+#: ``[project.entry-points."oneact_gym.tasks"]`` / ``my_tasks = "my_package.tasks"``.
+ENTRY_POINT_GROUP = "oneact_gym.tasks"
+#: modules and ``.py`` files named with ``oneact-gym --import`` (``os.pathsep``-separated);
+#: set by the CLI so that its worker processes and Ray tasks import them too
+IMPORT_ENV = "ONEACT_GYM_IMPORT"
+_LOADED: dict[str, ModuleType] = {}
+_ENTRY_POINTS_LOADED = False
+
+
+def import_task_module(name: str) -> ModuleType:
+    """Import a module that registers tasks: a dotted name (the current folder is on the path,
+    as for ``python -m``), or the path of a ``.py`` file (imported under its file name, with its
+    folder put on ``sys.path`` so that an ``entry_point="file_name:Class"`` resolves).
+
+    Raises:
+        ValueError: the module cannot be found or raised while importing (one line, the cause).
+    """
+    key = str(Path(name).resolve()) if name.endswith(".py") else name
+    if key in _LOADED:
+        return _LOADED[key]
+    try:
+        if name.endswith(".py"):
+            path = Path(key)
+            if not path.is_file():
+                raise FileNotFoundError(f"no such file: {path}")
+            folder = str(path.parent)
+            if folder not in sys.path:
+                sys.path.insert(0, folder)
+            module = sys.modules.get(path.stem)
+            if module is None or Path(getattr(module, "__file__", "") or "").resolve() != path:
+                spec = importlib.util.spec_from_file_location(path.stem, path)
+                assert spec is not None and spec.loader is not None
+                module = importlib.util.module_from_spec(spec)
+                sys.modules[path.stem] = module
+                try:
+                    spec.loader.exec_module(module)
+                except BaseException:
+                    sys.modules.pop(path.stem, None)
+                    raise
+        else:
+            if "" not in sys.path and os.getcwd() not in sys.path:
+                sys.path.insert(0, os.getcwd())
+            module = importlib.import_module(name)
+    except Exception as exc:  # the user's code: any failure is reported, on one line
+        raise ValueError(
+            f"--import {name}: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        ) from exc
+    _LOADED[key] = module
+    return module
+
+
+def load_user_tasks(modules: tuple[str, ...] | list[str] = ()) -> None:
+    """Register the user's tasks: import ``modules``, those listed in ``$ONEACT_GYM_IMPORT``
+    (the CLI's ``--import``) and every entry point of :data:`ENTRY_POINT_GROUP`, once each.
+
+    ``modules`` are added to ``$ONEACT_GYM_IMPORT`` so that worker processes and Ray tasks
+    started afterwards import them too.
+
+    Raises:
+        ValueError: a module or entry point failed to import (named, with its error).
+    """
+    global _ENTRY_POINTS_LOADED
+    listed = [m for m in os.environ.get(IMPORT_ENV, "").split(os.pathsep) if m]
+    for name in modules:
+        entry = str(Path(name).resolve()) if name.endswith(".py") else name
+        if entry not in listed:
+            listed.append(entry)
+    if listed:
+        os.environ[IMPORT_ENV] = os.pathsep.join(listed)
+    for name in listed:
+        import_task_module(name)
+    if _ENTRY_POINTS_LOADED:
+        return
+    _ENTRY_POINTS_LOADED = True
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            loaded = ep.load()
+            if callable(loaded) and not isinstance(loaded, ModuleType):
+                loaded()
+        except Exception as exc:
+            dist = getattr(getattr(ep, "dist", None), "name", None) or "?"
+            raise ValueError(
+                f"entry point {ep.name} = {ep.value} (group {ENTRY_POINT_GROUP}, package "
+                f"{dist}) failed: {type(exc).__name__}: {exc}; fix or uninstall that package"
+            ) from exc
 
 
 def get_task(name: str) -> TaskSpec:

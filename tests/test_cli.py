@@ -104,7 +104,7 @@ def test_bad_demo_file_is_one_line_without_traceback(tmp_path):
 
 def test_bad_arguments_exit_nonzero():
     r = _cli("augment", "--task", "fold", "--out", "x")
-    assert r.returncode == 2 and "invalid choice" in r.stderr
+    assert r.returncode == 2 and "unknown task 'fold'" in r.stderr and "--import MODULE" in r.stderr
     r = _cli("augment", "--task", "push", "--demos", "0", "--out", "x")
     assert r.returncode == 2
 
@@ -511,7 +511,7 @@ def test_scripted_demo_records_the_bundled_push_demo(tmp_path):
     assert r.returncode == 2 and "is a folder" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     r = _cli("--task", "fold", "--out", str(out), module="oneact_gym.cli.scripted_demo")
-    assert r.returncode == 2 and "invalid choice" in r.stderr
+    assert r.returncode == 2 and "unknown task 'fold'" in r.stderr
 
 
 # ---------------------------------------------------------------------- issue 17: SIGTERM

@@ -32,9 +32,10 @@ class _ReplayActor:
     def __init__(self, env_spec: EnvSpec) -> None:
         import gymnasium as gym
 
-        from oneact_gym.tasks import register_envs
+        from oneact_gym.tasks import load_user_tasks, register_envs
 
         register_envs()
+        load_user_tasks()  # the driver's --import modules and task entry points
         self._env = gym.make(env_spec)
 
     def replay(self, scene_seed: int) -> Any:

@@ -198,9 +198,10 @@ def _worker_main(conn: Connection, env_spec: EnvSpec) -> None:
     try:
         import gymnasium as gym
 
-        from oneact_gym.tasks import register_envs
+        from oneact_gym.tasks import load_user_tasks, register_envs
 
         register_envs()
+        load_user_tasks()  # the parent's --import modules and task entry points
         env = gym.make(env_spec)
         replay = env.replay
     except Exception as exc:

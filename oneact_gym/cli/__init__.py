@@ -113,6 +113,24 @@ def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
     return _Parser(prog=prog, description=description, formatter_class=HelpFormatter)
 
 
+def _split_imports(argv: list[str]) -> tuple[list[str], list[str]]:
+    """``--import MODULE`` options before the command, and the arguments without them."""
+    imports: list[str] = []
+    rest: list[str] = []
+    it = iter(argv)
+    for arg in it:
+        if arg in COMMANDS:  # the command: everything after it is its own
+            rest += [arg, *it]
+            break
+        if arg == "--import":
+            imports.append(next(it, ""))
+        elif arg.startswith("--import="):
+            imports.append(arg.split("=", 1)[1])
+        else:
+            rest.append(arg)
+    return [m for m in imports if m], rest
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The ``oneact-gym`` parser; only ``command``'s module is imported (``None``: none)."""
     parser = make_parser(
@@ -120,6 +138,15 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"oneact-gym {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument(
+        "--import",
+        dest="imports",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="import a module (or a .py file) that registers tasks of your own before the "
+        "command; repeatable; worker processes and Ray tasks import it too",
+    )
     sub = parser.add_subparsers(
         dest="command",
         metavar="COMMAND",
@@ -302,7 +329,15 @@ def invoke(
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``oneact-gym`` console script; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    command = next((a for a in argv if not a.startswith("-")), None)
+    imports, rest = _split_imports(argv)
+    try:  # the user's tasks, before the parser lists --task's choices
+        from oneact_gym.tasks import load_user_tasks
+
+        load_user_tasks(imports)
+    except ValueError as exc:
+        print(f"oneact-gym: error: {exc}", file=sys.stderr)
+        return 2
+    command = next((a for a in rest if not a.startswith("-")), None)
     parser = build_parser(command if command in COMMANDS else None)
     args = parser.parse_args(argv)
     if args.command is None:

@@ -126,11 +126,11 @@ def fraction(text: str) -> float:
 
 def task_name(text: str) -> str:
     """``argparse`` type for ``--task``: spelling variants (``pick-and-place``) map onto the
-    registered name; anything else is left for ``choices`` to reject with the list."""
+    registered name; an unknown name is refused with the list and how to add a task."""
     try:
         return canonical_task_name(text)
-    except ValueError:
-        return text
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("task: ")) from None
 
 
 def device_name(text: str) -> str:

@@ -93,12 +93,17 @@ def run(args: argparse.Namespace) -> int:
             f"--demo {args.demo} records task {demo.task!r} but --task is {args.task!r}: "
             f"pass --task {demo.task} or a {args.task} demo"
         )
+    from oneact_gym.envs.protocol import check_task_constructor
+
+    check_task_constructor(args.task)
+    # --renderer is PyBullet's: passed only when asked for, so that other envs need not take it
+    extra = {"renderer": args.renderer} if args.renderer != "tiny" else {}
     env = gym.make(
         get_task(args.task).env_id,
         obs_mode=args.obs,
         image_size=args.image_size,
-        renderer=args.renderer,
         terminate_on_success=False,
+        **extra,
     )
     aug = DemoAugmentationEnv(
         env, demo, record_threshold=args.threshold, blend_steps=args.blend_steps

@@ -26,6 +26,13 @@ import numpy as np
 from gymnasium import spaces
 
 from oneact_gym.envs.spaces import OBS_MODES
+from oneact_gym.envs.task_check import (
+    CONSTRUCTOR_KWARGS,
+    TaskEnvError,
+    check_task_constructor,
+    constructor_problems,
+    deep_problems,
+)
 
 if TYPE_CHECKING:
     import gymnasium as gym
@@ -33,11 +40,16 @@ if TYPE_CHECKING:
     from oneact_gym.envs.controller import ProportionalController
     from oneact_gym.tasks import TaskSpec
 
-__all__ = ["MovableBodies", "TaskEnv", "TaskEnvError", "check_task_env", "task_env_problems"]
-
-
-class TaskEnvError(TypeError):
-    """An env does not implement :class:`TaskEnv`; the message lists each missing piece."""
+__all__ = [
+    "CONSTRUCTOR_KWARGS",
+    "MovableBodies",
+    "TaskEnv",
+    "TaskEnvError",
+    "check_task_constructor",
+    "check_task_env",
+    "constructor_problems",
+    "task_env_problems",
+]
 
 
 @runtime_checkable
@@ -106,19 +118,43 @@ _METHODS = (
 )
 
 
+def _wrapper_chain(env: Any) -> list[Any]:
+    """The ``gym.Wrapper`` objects around ``env.unwrapped``, outermost first."""
+    chain = []
+    while hasattr(env, "env") and getattr(env, "unwrapped", env) is not env:
+        chain.append(env)
+        env = env.env
+    return chain
+
+
+def _on(wrappers: list[Any], member: str) -> str:
+    """``"; the wrapper W has it, but ..."`` where a wrapper (not the env) defines ``member``."""
+    holders = [type(w).__name__ for w in wrappers if member in vars(type(w)) or member in vars(w)]
+    if not holders:
+        return ""
+    return (
+        f"; the wrapper {holders[0]} has it, but oneact-gym reads the protocol from "
+        "env.unwrapped (augmentation, evaluation and the worker processes rebuild the env "
+        "without your wrappers): define it on the env class itself"
+    )
+
+
 def task_env_problems(env: Any) -> list[str]:
     """Every way ``env.unwrapped`` falls short of :class:`TaskEnv`, one line each (empty: ok)."""
     from oneact_gym.tasks import TaskSpec
 
     base = getattr(env, "unwrapped", env)
+    wrappers = _wrapper_chain(env)
     name = type(base).__name__
+    if wrappers:  # say which object is read, and why a wrapper's members do not count
+        name += f" (env.unwrapped, inside {' > '.join(type(w).__name__ for w in wrappers)})"
     problems = []
     for attr, what in _ATTRS:
         if not hasattr(base, attr):
-            problems.append(f"{name} has no attribute {attr!r} ({what})")
+            problems.append(f"{name} has no attribute {attr!r} ({what}){_on(wrappers, attr)}")
     for meth, what in _METHODS:
         if not callable(getattr(base, meth, None)):
-            problems.append(f"{name} has no method {meth}{what}")
+            problems.append(f"{name} has no method {meth}{what}{_on(wrappers, meth)}")
     spec = getattr(base, "task_spec", None)
     if spec is not None and not isinstance(spec, TaskSpec):
         problems.append(f"{name}.task_spec is a {type(spec).__name__}, not a TaskSpec")
@@ -140,13 +176,19 @@ def task_env_problems(env: Any) -> list[str]:
     return problems
 
 
-def check_task_env(env: Any) -> None:
+def check_task_env(env: Any, deep: bool = False) -> None:
     """Raise :class:`TaskEnvError` naming every missing piece of the :class:`TaskEnv` protocol.
 
     Accepts the env as ``gym.make`` returns it (the check reads ``env.unwrapped``), in the
-    spirit of gymnasium's ``check_env``.
+    spirit of gymnasium's ``check_env``. With ``deep`` it also steps the env
+    (:func:`oneact_gym.envs.task_check.deep_problems`): the constructor takes the keyword
+    arguments the commands pass (:data:`CONSTRUCTOR_KWARGS`), ``reset(seed)`` gives the same
+    trajectory with other episodes run in between, ``reset(options=)`` places the bodies, and
+    every step's ``info`` has ``is_success``. The env is left reset.
     """
     problems = task_env_problems(env)
+    if deep and not problems:
+        problems = deep_problems(env)
     if problems:
         raise TaskEnvError(
             "not a oneact-gym task env (see oneact_gym.envs.protocol.TaskEnv):\n  "

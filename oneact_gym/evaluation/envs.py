@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from oneact_gym.tasks import TASKS
+from oneact_gym.tasks import TASKS, canonical_task_name
 
 __all__ = ["EvalEnvs", "eval_env_kwargs"]
 
@@ -47,8 +47,10 @@ class EvalEnvs:
     """
 
     def __init__(self, task: str, n_envs: int, env_kwargs: Mapping[str, Any]) -> None:
-        if task not in TASKS:
-            raise ValueError(f"task {task!r} is not registered; use one of {list(TASKS)}")
+        from oneact_gym.envs.protocol import check_task_constructor
+
+        task = canonical_task_name(task)  # a ValueError naming the registered tasks
+        check_task_constructor(task)  # takes obs_mode=, k_pos=, ...: one line if not
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         self.task = task

@@ -44,12 +44,13 @@ def _evaluate_variant(
 
     from oneact_gym.evaluation.rollouts import evaluate_success
     from oneact_gym.execution.registry import make_executor
-    from oneact_gym.tasks import TASKS, register_envs
+    from oneact_gym.tasks import get_task, load_user_tasks, register_envs
 
     set_threads(threads)
     register_envs()
+    load_user_tasks()  # the driver's --import modules and task entry points
     kw = {"terminate_on_success": True, **env_kwargs}  # as stages.EvalEnvs builds them
-    envs = [gym.make(TASKS[task].env_id, **kw) for _ in range(int(n_envs))]
+    envs = [gym.make(get_task(task).env_id, **kw) for _ in range(int(n_envs))]
     try:
         result = evaluate_success(
             make_executor(mode, policy, **params),

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -175,6 +176,25 @@ def _make_envs(
 _VIDEO_FPS = 25.0  # one frame per control step of the 25 Hz Panda envs: real time
 
 
+def _can_film(env: gym.Env) -> bool:
+    """Whether ``env`` gives frames: ``render_cameras()`` (the OneAct envs) or an
+    ``rgb_array`` render mode. An env with neither gets no video (warned once), not an error."""
+    if hasattr(env.unwrapped, "render_cameras") or env.render_mode == "rgb_array":
+        return True
+    name = type(env.unwrapped).__name__
+    if name not in _WARNED_NO_VIDEO:
+        _WARNED_NO_VIDEO.add(name)
+        warnings.warn(
+            f"no evaluation videos: {name} has neither render_cameras() nor "
+            "render_mode='rgb_array' (docs/custom_env.md)",
+            stacklevel=2,
+        )
+    return False
+
+
+_WARNED_NO_VIDEO: set[str] = set()
+
+
 class _VideoWriter:
     """Writes the wrist and iso cameras side by side into one mp4 per episode."""
 
@@ -317,7 +337,7 @@ class _Slots:
         self.obs[i] = o
         self.starts[i] = True
         self.book.started(ep, info)
-        if self.video_dir is not None and ep < self.n_video_episodes:
+        if self.video_dir is not None and ep < self.n_video_episodes and _can_film(self.envs[i]):
             path = Path(self.video_dir) / f"{self.video_prefix}_{ep}.mp4"
             self.writers[i] = _VideoWriter(path, _VIDEO_FPS)
             self.writers[i].add(self.envs[i])

@@ -89,8 +89,10 @@ def make_augmenter(
     :func:`ensure_dataset`."""
     import gymnasium as gym
 
+    from oneact_gym.envs.protocol import check_task_constructor
     from oneact_gym.wrappers.demo_augmentation import DemoAugmentationEnv
 
+    check_task_constructor(task)  # one line, before any env is built
     d = _demonstration(task, demo)
     env = gym.make(
         TASKS[task].env_id,

@@ -13,6 +13,7 @@ Ray: Ray is the optional ``[ray]`` extra, and :func:`import_ray` says how to ins
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -90,9 +91,11 @@ def use_backend(
                 include_dashboard=False,
                 log_to_driver=False,
                 configure_logging=False,
+                **_runtime_env(),
             )
         else:
-            ray.init(address=address, log_to_driver=False, configure_logging=False)
+            ray.init(address=address, log_to_driver=False, configure_logging=False,
+                     **_runtime_env())  # fmt: skip
         started = True
     previous, _active = _active, RayBackend(address)
     try:
@@ -101,3 +104,15 @@ def use_backend(
         _active = previous
         if started:
             ray.shutdown()
+
+
+def _runtime_env() -> dict[str, Any]:
+    """``ray.init``'s ``runtime_env``: the ``--import`` modules of the CLI (and the current
+    folder on the path, as the driver has it), so that tasks can build the user's envs."""
+    from oneact_gym.tasks import IMPORT_ENV
+
+    imports = os.environ.get(IMPORT_ENV)
+    if not imports:
+        return {}
+    path = os.pathsep.join(p for p in (os.getcwd(), os.environ.get("PYTHONPATH", "")) if p)
+    return {"runtime_env": {"env_vars": {IMPORT_ENV: imports, "PYTHONPATH": path}}}

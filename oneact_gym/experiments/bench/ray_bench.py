@@ -114,6 +114,9 @@ def _model_task(
     """Body of one model task: train + evaluate in a scratch folder, return the files made."""
     import torch
 
+    from oneact_gym.tasks import load_user_tasks
+
+    load_user_tasks()  # the driver's --import modules and task entry points
     torch.set_num_threads(int(threads))
     with tempfile.TemporaryDirectory(prefix="oneact-ray-bench-") as tmp:
         out = Path(tmp)
