@@ -244,3 +244,50 @@ def test_a_wrappers_members_are_explained_not_silently_ignored():
     assert "the wrapper _AddsBodies has it, but oneact-gym reads the protocol from " in line
     assert "define it on the env class itself" in line
     assert not any("the wrapper" in p for p in problems if "body_positions" not in p)
+
+
+# ---------------------------------------------------------------------- panda-gym's own env
+PANDA_GYM_EXAMPLE = EXAMPLE.parent / "panda_gym_task.py"
+
+
+@pytest.mark.parametrize("task", ["panda_gym_pnp", "panda_gym_push"])
+def test_panda_gyms_own_env_through_oneact_gym_run(task, tmp_path):
+    """examples/panda_gym_task.py: PandaPickAndPlace-v3 / PandaPush-v3 (not ours) pass the deep
+    check, record a demo, and go through `oneact-gym run` (small size; the defaults' figures
+    are in docs/results.md)."""
+    demo = tmp_path / f"{task}.json"
+    r = subprocess.run(
+        [sys.executable, str(PANDA_GYM_EXAMPLE), "--task", task, "--save-demo", str(demo)],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = _cli("--import", str(PANDA_GYM_EXAMPLE), "run", "--task", task, "--demo", str(demo),
+             "--demos", "4", "--steps", "3", "--episodes", "2", "--modes", "none",
+             "--no-progress", "--out", str(tmp_path / "R"), cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    meta = json.loads((tmp_path / "R" / "dataset_meta.json").read_text())
+    assert meta["task"] == task and meta["n_episodes"] == 4
+    assert json.loads((tmp_path / "R" / "results.json").read_text())["modes"]["none"]
+
+
+def test_panda_gyms_reset_alone_is_caught_by_the_deep_check():
+    """What the example's reset adds is needed: panda-gym's own reset keeps the motors' last
+    targets and the contact caches, and the deep check reports the drift."""
+    spec = importlib.util.spec_from_file_location("panda_gym_task_example", PANDA_GYM_EXAMPLE)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["panda_gym_task_example"] = mod
+    spec.loader.exec_module(mod)
+
+    class PlainReset(mod.PandaGymTaskEnv):
+        def reset(self, *, seed=None, options=None):
+            gym.Env.reset(self, seed=seed)
+            self.inner.reset(seed=seed)
+            return self._obs(), self._info()
+
+    try:
+        env = PlainReset(task="panda_gym_pnp")
+        problems = deep_problems(env)
+        env.close()
+        assert any("mm apart once another episode" in p for p in problems), problems
+    finally:
+        _unregister("panda_gym_pnp", "panda_gym_push")
