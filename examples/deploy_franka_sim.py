@@ -5,6 +5,12 @@ simulated backend, with temporal ensembling, and report its success rate.
     python examples/deploy_franka_sim.py --policy runs/push/model         # that saved policy
     python examples/deploy_franka_sim.py --train-steps 3000 --demos 100   # train one first
     python examples/deploy_franka_sim.py --expert                         # the scripted expert
+    python examples/deploy_franka_sim.py --obs pixels --demos 100 --train-steps 6000  # cameras
+
+``--obs pixels`` is what a robot runs: the policy reads the two cameras (``wrist``, ``iso``, laid
+out as in training: the simulated backend renders them as the sim tasks do) and the joints'
+state, not the scene vector. A policy trained with ``oneact-gym run --obs pixels`` deploys the
+same way (``--policy runs/push_pixels/model --obs pixels``).
 
 ``--policy`` takes a saved policy folder (``oneact-gym run`` writes ``OUT/model``) or a training
 output folder (``oneact-gym train --out OUT`` writes ``OUT/best``, which is loaded). Without
@@ -108,18 +114,29 @@ def run_policy(
 
 
 def train_quick_policy(
-    task: str, demos: int, steps: int, out: Path, progress: bool = True, **overrides: Any
+    task: str,
+    demos: int,
+    steps: int,
+    out: Path,
+    progress: bool = True,
+    obs: str = "state",
+    image_size: int = 96,
+    **overrides: Any,
 ):
-    """Augment ``demos`` sim demos (state input) and train a small ACT on them."""
+    """Augment ``demos`` sim demos and train a small ACT on them: state input, or with
+    ``obs="pixels"`` the two cameras (recorded with the scene too, as ``run --obs pixels``
+    does; the policy reads only the cameras and the joints' state)."""
     from oneact_gym.wrappers import DemoAugmentationEnv
 
     from oneact_gym.policies import ActionChunkPolicy
 
     data = out / "data"
-    aug = DemoAugmentationEnv(gym.make(ENV_IDS[task]), oneact_gym.bundled_demo(task))
+    kw = {} if obs == "state" else {"obs_mode": "both", "image_size": image_size}
+    aug = DemoAugmentationEnv(gym.make(ENV_IDS[task], **kw), oneact_gym.bundled_demo(task))
     aug.generate(demos, data, seed=0, progress_bar=progress)
     aug.close()
-    policy = ActionChunkPolicy.from_dataset(data, preset="cpu", device="cpu", **overrides)
+    preset = "cpu" if obs == "state" else "cpu-pixels"
+    policy = ActionChunkPolicy.from_dataset(data, preset=preset, device="cpu", **overrides)
     policy.learn(data, steps, progress_bar=progress, tensorboard_log=None)
     return policy.save(out / "policy")
 
@@ -137,6 +154,10 @@ def main() -> None:
     p.add_argument("--mode", default="adaptive+reset", help="ensembling mode")
     p.add_argument("--realtime", action="store_true", help="run the loop on the wall clock")
     p.add_argument("--config", default=None, help="hardware config: run on that robot")
+    p.add_argument(
+        "--obs", default="state", choices=("state", "pixels"), help="policy input (sim backend)"
+    )
+    p.add_argument("--image-size", type=int, default=96, help="camera image side [px]")
     args = p.parse_args()
 
     if args.config:
@@ -145,7 +166,11 @@ def main() -> None:
         env = FrankaEnv.from_config(args.config)
     else:
         env = gym.make(
-            "OneAct/FrankaSimulated-v0", task=args.task, obs_mode="state", realtime=args.realtime
+            "OneAct/FrankaSimulated-v0",
+            task=args.task,
+            obs_mode=args.obs,
+            image_size=args.image_size,
+            realtime=args.realtime,
         )
     with env.unwrapped:
         if args.expert:
@@ -164,9 +189,14 @@ def main() -> None:
             if args.policy is None:
                 # the weights are in memory once loaded: the folder goes when training is done
                 with tempfile.TemporaryDirectory(prefix="deploy_franka_sim_") as tmp:
-                    saved = train_quick_policy(args.task, args.demos, args.train_steps, Path(tmp))
+                    saved = train_quick_policy(
+                        args.task, args.demos, args.train_steps, Path(tmp),
+                        obs=args.obs, image_size=args.image_size,
+                    )  # fmt: skip
                     policy = ActionChunkPolicy.load(saved, device="cpu", env=env)
-                what = f"policy trained {args.train_steps} steps on {args.demos} demos"
+                what = (
+                    f"{args.obs} policy trained {args.train_steps} steps on {args.demos} demos"
+                )
             else:  # load checks the policy's files, and its spaces against the env's
                 try:
                     policy = ActionChunkPolicy.load(args.policy, device="cpu", env=env)

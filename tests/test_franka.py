@@ -296,6 +296,22 @@ def test_deploy_example_trains_in_a_temporary_folder_it_removes(tmp_path):
         env={**os.environ, "TMPDIR": str(tmp)},
     )
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "policy trained 2 steps on 2 demos on FrankaEnv (simulated backend, push" in r.stdout
+    assert "state policy trained 2 steps on 2 demos on FrankaEnv (simulated backend, push" in r.stdout
     assert [p.name for p in tmp.iterdir() if not p.name.startswith("torch")] == []
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tmp"]  # nothing in the cwd either
+
+
+def test_deploy_example_drives_a_camera_policy_through_frankaenv(tmp_path):
+    """Issue 24, 4: a camera policy (wrist + iso images and the joints' state, no scene vector)
+    trained in sim and run through FrankaEnv's simulated backend, cameras included."""
+    from pathlib import Path
+
+    example = Path(__file__).parents[1] / "examples" / "deploy_franka_sim.py"
+    args = ("--obs", "pixels", "--image-size", "32", "--train-steps", "2", "--demos", "2",
+            "--episodes", "1")  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, str(example), *args],
+        capture_output=True, text=True, timeout=600, cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "pixels policy trained 2 steps on 2 demos on FrankaEnv (simulated backend" in r.stdout
