@@ -12,8 +12,10 @@ out as in training: the simulated backend renders them as the sim tasks do) and 
 state, not the scene vector. A policy trained with ``oneact-gym run --obs pixels`` deploys the
 same way (``--policy runs/push_pixels/model --obs pixels``).
 
-``--policy`` takes a saved policy folder (``oneact-gym run`` writes ``OUT/model``) or a training
-output folder (``oneact-gym train --out OUT`` writes ``OUT/best``, which is loaded). Without
+``--policy`` takes a saved policy folder (``oneact-gym run`` writes ``OUT/model``), a training
+output folder (``oneact-gym train --out OUT`` writes ``OUT/best``, which is loaded) or an
+exported ``.onnx`` file (``oneact-gym export POLICY OUT.onnx --format onnx``, run by
+onnxruntime: what a robot computer without PyTorch runs). Without
 ``--policy`` a small policy is trained first in a temporary folder, removed at the end.
 
 On a real robot the only change is the env (``--config my_robot.toml`` builds it with
@@ -197,6 +199,14 @@ def main() -> None:
                 what = (
                     f"{args.obs} policy trained {args.train_steps} steps on {args.demos} demos"
                 )
+            elif args.policy.endswith(".onnx"):  # oneact-gym export POLICY OUT.onnx --format onnx
+                from oneact_gym.policies.onnx_policy import OnnxChunkPolicy
+
+                try:
+                    policy = OnnxChunkPolicy(args.policy)
+                except (OSError, ValueError, ImportError) as exc:
+                    p.exit(2, f"{p.prog}: error: {exc}\n")
+                what = f"ONNX policy {args.policy}"
             else:  # load checks the policy's files, and its spaces against the env's
                 try:
                     policy = ActionChunkPolicy.load(args.policy, device="cpu", env=env)

@@ -2,7 +2,9 @@
 every execution mode, on the same seeded scenes as ``run`` and ``bench``.
 
 POLICY is one of our policy folders (``policy.json`` + ``weights.pt``, or a ``train --out``
-folder) or a LeRobot policy folder (``config.json`` + ``model.safetensors``, or a
+folder), an exported ``.onnx`` file (``oneact-gym export POLICY OUT.onnx --format onnx``, run by
+onnxruntime; needs the ``[onnx]`` extra) or a LeRobot policy folder (``config.json`` +
+``model.safetensors``, or a
 ``lerobot-train`` output folder; needs the ``[lerobot]`` extra). Each mode's result is cached
 as JSON under ``--out`` (rerun to reuse it); the env is built with the observations the policy
 reads.
@@ -33,7 +35,9 @@ __all__ = ["add_arguments", "load_chunk_policy", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``oneact-gym eval``."""
-    parser.add_argument("policy", metavar="POLICY", help="our policy folder or a LeRobot one")
+    parser.add_argument(
+        "policy", metavar="POLICY", help="our policy folder, an .onnx file or a LeRobot one"
+    )
     parser.add_argument(
         "--task", default="push", type=task_name, choices=task_names(), help="task to run it on"
     )
@@ -82,7 +86,8 @@ def _check_fits(path: str, task: str, policy: object, envs: object) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate and print one line per mode (success rate, Wilson interval)."""
-    check_input_dir(args.policy, "POLICY", "policy folder")
+    if not str(args.policy).endswith(".onnx"):  # an exported policy is one file
+        check_input_dir(args.policy, "POLICY", "policy folder")
     refuse_overlap([("--out", args.out)], [("POLICY", args.policy)])
     out = check_output_dir(args.out)
     with output_lock(out):  # one writer per cache folder

@@ -1,5 +1,6 @@
 """``oneact-gym export DATA OUT --format lerobot|robomimic``: our dataset in another ecosystem's
-format (a LeRobotDataset v3.0 folder, or one robomimic HDF5 file)."""
+format (a LeRobotDataset v3.0 folder, or one robomimic HDF5 file); ``oneact-gym export POLICY
+OUT.onnx --format onnx``: a saved policy as one ONNX file that onnxruntime runs."""
 
 from __future__ import annotations
 
@@ -14,15 +15,20 @@ __all__ = ["FORMATS", "add_arguments", "run"]
 FORMATS: dict[str, str] = {
     "lerobot": "a LeRobotDataset v3.0 folder (parquet + one mp4 per camera; needs [export])",
     "robomimic": "one robomimic HDF5 file (data/demo_i/{obs,actions,...}, mask/train|valid)",
+    "onnx": "DATA is a saved policy: one .onnx file with its normalisation (needs [onnx])",
 }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``oneact-gym export``."""
     parser.add_argument(
-        "data", metavar="DATA", help="dataset folder written by `oneact-gym augment`"
+        "data",
+        metavar="DATA",
+        help="dataset folder written by `oneact-gym augment` (--format onnx: a saved policy)",
     )
-    parser.add_argument("out", metavar="OUT", help="new folder (lerobot) or .hdf5 file (robomimic)")
+    parser.add_argument(
+        "out", metavar="OUT", help="new folder (lerobot), .hdf5 file (robomimic) or .onnx file"
+    )
     parser.add_argument(
         "--format",
         required=True,
@@ -37,8 +43,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _export_onnx(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from oneact_gym._outputs import output_lock
+    from oneact_gym.policies.action_chunk_policy import ActionChunkPolicy
+    from oneact_gym.policies.onnx_policy import export_onnx
+    from oneact_gym.policies.serialization import resolve_saved
+
+    refuse_overlap([("OUT", args.out)], [("POLICY", args.data)])
+    out = Path(args.out)
+    if out.suffix != ".onnx":
+        raise UserError(f"OUT {out}: an ONNX file's name ends in .onnx")
+    if out.exists():
+        raise UserError(
+            f"{out}: already exists; export writes a new file: remove it or pick another OUT"
+        )
+    policy = ActionChunkPolicy.load(resolve_saved(args.data), device="cpu")
+    with output_lock(out, folder=False):
+        export_onnx(policy, out)
+    inputs = "state + scene" if policy.config.use_scene else "state"
+    if policy.config.cameras:
+        inputs += f" + cameras {list(policy.config.cameras)}"
+    print(
+        f"wrote {out} (ONNX opset 18, inputs {inputs}, chunks of {policy.config.chunk_size}; "
+        f"run it: oneact-gym eval {out})"
+    )
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Export and print one line naming what was written."""
+    if args.format == "onnx":
+        return _export_onnx(args)
     refuse_overlap([("OUT", args.out)], [("DATA", args.data)])
     check_input_dir(args.data, "DATA", "dataset folder written by `oneact-gym augment`")
     if not 0.0 <= args.valid_fraction < 1.0:

@@ -1,4 +1,5 @@
-"""Load any saved chunk policy: ours (``policy.json`` + ``weights.pt``) or a LeRobot folder.
+"""Load any saved chunk policy: ours (``policy.json`` + ``weights.pt``), an exported ``.onnx``
+file (run by onnxruntime) or a LeRobot folder.
 
 The factory lives with what it makes (LeRobot's ``policies/factory.py`` habit); ``oneact-gym
 eval`` and ``bench --policy`` both call :func:`load_chunk_policy`.
@@ -33,6 +34,8 @@ def load_chunk_policy(path: str | os.PathLike, device: str) -> tuple[Any, dict, 
     """
     from oneact_gym.policies.lerobot_adapter import is_lerobot_policy_dir
 
+    if str(path).endswith(".onnx") and Path(path).is_file():
+        return _load_onnx(Path(path))
     if is_lerobot_policy_dir(path):
         from oneact_gym.policies.lerobot_adapter import LeRobotChunkPolicy
 
@@ -66,6 +69,21 @@ def load_chunk_policy(path: str | os.PathLike, device: str) -> tuple[Any, dict, 
         kw = {"obs_mode": "both" if cfg.use_scene else "pixels", "image_size": cfg.image_size}
     # the key of the weights loaded, not of what the folder holds by now
     return ours, kw, str(ours.weights_sha256 or "")[:16], "oneact-gym ACT"
+
+
+def _load_onnx(path: Path) -> tuple[Any, dict, str, str]:
+    """An exported policy (``oneact-gym export POLICY OUT.onnx --format onnx``), run by
+    onnxruntime on one thread; its cache key is the file's own hash."""
+    from oneact_gym.policies.onnx_policy import OnnxChunkPolicy
+    from oneact_gym.policies.serialization import sha256_file
+
+    policy = OnnxChunkPolicy(path)
+    kw: dict = {"obs_mode": "state"}
+    if policy.cameras:
+        size = policy.meta.get("image_size") or [96]
+        kw = {"obs_mode": "both" if "scene" in policy.inputs else "pixels",
+              "image_size": int(size[0])}  # fmt: skip
+    return policy, kw, sha256_file(path)[:16], "ONNX (onnxruntime)"
 
 
 def _weights_match_record(folder: Path) -> bool:
