@@ -120,7 +120,12 @@ def main() -> None:
     parser.add_argument("--data", action="append", type=Path, default=None,
                         help="the dataset of each --policy, in order (optional)")  # fmt: skip
     parser.add_argument("--episodes", type=int, default=50, help="scenes per policy and backend")
+    parser.add_argument("--import", dest="imports", action="append", default=[],
+                        help="a module or .py file with the policies' tasks")  # fmt: skip
     args = parser.parse_args()
+    from oneact_gym.tasks import load_user_tasks
+
+    load_user_tasks(args.imports)
     header = ["policy", "max abs chunk diff [m] (1000 obs)", "torch ms/chunk", "onnxruntime "
               "ms/chunk", "speed-up", "success torch %", "success onnx %", "scenes that differ",
               "export s"]  # fmt: skip
