@@ -88,6 +88,12 @@ def test_report_folder(tiny_run):
     runs = sorted(p.name for p in (out / "runs").iterdir())
     assert "act_1" in runs and "eval_none_1" in runs
     assert (out / "results.csv").read_text().splitlines()[0].startswith("mode,success_rate")
+    # the model card (Hugging Face format) with the data and every mode's success
+    card = (out / "model" / "README.md").read_text()
+    assert card.startswith("---\nlibrary_name: oneact-gym\n") and "- push\n---" in card
+    assert "3 augmented demos of one demonstration (the bundled push demo), state input" in card
+    assert "| none |" in card and "| adaptive+reset |" in card and "## Made with" in card
+    assert (out / "README.md").read_text() == card
 
 
 def test_resume_skips_every_stage(tiny_run, capsys):

@@ -287,6 +287,7 @@ def _train(args: argparse.Namespace, out: Path, data: Path, tb: Path | None) -> 
     if not is_main_process():
         return 0  # a torchrun rank other than 0: rank 0 writes the policy and reports
     policy.save(out / "final")
+    _model_cards(out, data)
     from oneact_gym._io import remove_stale_temps
 
     for folder in (out, out / "best", out / "final", out / "checkpoints"):
@@ -303,3 +304,19 @@ def _train(args: argparse.Namespace, out: Path, data: Path, tb: Path | None) -> 
         + (f"; TensorBoard: {r.run_dir}" if r.run_dir is not None else "")
     )
     return 0
+
+
+def _model_cards(out: Path, data: Path) -> None:
+    """``best/README.md``, ``final/README.md`` and ``OUT/README.md`` (the best policy's card):
+    model cards naming the dataset and this command, so the folder can go to the Hub as is."""
+    from oneact_gym._io import atomic_write_text
+    from oneact_gym.data import read_meta
+    from oneact_gym.policies.model_card import MODEL_CARD_FILE, write_model_card
+
+    meta = read_meta(data)
+    what = f"{meta.get('n_episodes', '?')} episodes of `{data}` ({meta.get('task', '?')} task"
+    what += f", obs {meta.get('obs_mode', '?')})"
+    for folder in (out / "final", out / "best"):
+        if (folder / "policy.json").is_file():
+            card = write_model_card(folder, data=what)
+    atomic_write_text(out / MODEL_CARD_FILE, card.read_text())

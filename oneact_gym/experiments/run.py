@@ -441,9 +441,21 @@ def _report(
         f"{md_rows}\nWall time of this call: {wall:.0f} s ({time_breakdown(payload)}).\n"
     )
     atomic_write_text(out / "results.md", md)
+    _model_card(cfg, out, payload)
     write_json(out / "results.json", payload)
     _log(f"[4/4] report: {out}/results.md", cfg.verbose)
     return payload
+
+
+def _model_card(cfg: RunConfig, out: Path, payload: Mapping[str, Any]) -> None:
+    """``OUT/model/README.md`` and ``OUT/README.md``: the policy's model card with the data and
+    the success of every mode this run measured."""
+    from oneact_gym.policies.model_card import MODEL_CARD_FILE, write_model_card
+
+    demo = cfg.demo or f"the bundled {cfg.task} demo"
+    data = f"{plural(cfg.n_demos, 'augmented demo')} of one demonstration ({demo}), {cfg.obs} input"
+    card = write_model_card(out / "model", data=data, results=payload["modes"])
+    atomic_write_text(out / MODEL_CARD_FILE, card.read_text())
 
 
 def _config_dict(cfg: RunConfig) -> dict[str, Any]:

@@ -89,11 +89,15 @@ def write_policy_folder(
     """
     path = Path(path)
     state = {k: v.detach().cpu() for k, v in state_dict.items()}
+    from oneact_gym.policies.model_card import MODEL_CARD_FILE, render_model_card
+
     if not _replaceable(path):
         path.mkdir(parents=True, exist_ok=True)
         atomic_write(path / WEIGHTS_FILE, lambda tmp: save_tensors(state, tmp))
         full = {**record, "weights_sha256": sha256_file(path / WEIGHTS_FILE)}
         atomic_write_text(path / CONFIG_FILE, json.dumps(full, indent=2) + "\n")
+        if not (path / MODEL_CARD_FILE).exists():  # a command's fuller card is kept
+            atomic_write_text(path / MODEL_CARD_FILE, render_model_card(full))
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".policy.", suffix=".tmp", dir=path.parent))
@@ -104,6 +108,9 @@ def write_policy_folder(
         text = json.dumps(full, indent=2) + "\n"
         with disk_full_as_oserror(path / CONFIG_FILE):
             _write_file(tmp / CONFIG_FILE, lambda fh: fh.write(text.encode("utf-8")))
+        card = render_model_card(full).encode("utf-8")  # README.md: the model card
+        with disk_full_as_oserror(path / MODEL_CARD_FILE):
+            _write_file(tmp / MODEL_CARD_FILE, lambda fh: fh.write(card))
         mode = path.stat().st_mode & 0o7777 if path.is_dir() else 0o777 & ~_umask()
         os.chmod(tmp, mode)
         fsync_dir(tmp)
@@ -137,7 +144,7 @@ def _replaceable(path: Path) -> bool:
         return True
     if not path.is_dir():
         return False  # mkdir below names it
-    own = (CONFIG_FILE, WEIGHTS_FILE)
+    own = (CONFIG_FILE, WEIGHTS_FILE, "README.md")
     temp = tuple(f".{n}." for n in own)
     return all(
         e.name in own or (e.name.startswith(temp) and e.name.endswith(".tmp"))
