@@ -53,7 +53,9 @@ def check_policy_inputs(policy: Any, env: Any) -> None:
         want = tuple(features[feature].shape)
         have = tuple(env.observation_space[key].shape)
         if want != have:
+            spec = getattr(getattr(env, "unwrapped", env), "task_spec", None)
+            task = repr(spec.name) if spec is not None else "this task"
             raise ValueError(
                 f"reads {feature} of shape {want} but the task gives {key} of shape {have}: "
-                "it was not trained on this task"
+                f"it was not trained on {task}"
             )
