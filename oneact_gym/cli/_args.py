@@ -391,3 +391,32 @@ def execution_modes(text: str) -> tuple[str, ...]:
         return parse_modes(text)
     except ModeError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_wandb_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--wandb`` and ``--wandb-project``: Weights & Biases beside TensorBoard."""
+    parser.add_argument(
+        "--wandb",
+        action="store_true",
+        help="also log to Weights & Biases: the same scalars, hyper-parameters and rollout "
+        "videos as TensorBoard ([wandb] extra; WANDB_MODE=offline keeps the run in OUT/wandb)",
+    )
+    parser.add_argument(
+        "--wandb-project", default="oneact-gym", help="the W&B project of --wandb"
+    )
+
+
+def wandb_session(args: argparse.Namespace, out: Any, config: Any = None) -> Any:
+    """The W&B run of ``--wandb`` (files in ``out/wandb``), or a block that does nothing."""
+    import contextlib
+    from pathlib import Path
+
+    if not getattr(args, "wandb", False):
+        return contextlib.nullcontext()
+    from oneact_gym.policies.tracking import wandb_tracking
+
+    cfg = config if config is not None else {
+        k: v if isinstance(v, (int, float, str, bool, type(None))) else str(v)
+        for k, v in vars(args).items()
+    }
+    return wandb_tracking(args.wandb_project, Path(out), config=cfg, name=Path(out).name)

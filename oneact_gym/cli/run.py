@@ -8,6 +8,7 @@ from oneact_gym._outputs import refuse_overlap
 from oneact_gym.cli._args import (
     act_overrides,
     add_backend_arguments,
+    add_wandb_arguments,
     add_workers_argument,
     backend_session,
     check_input_file,
@@ -18,6 +19,7 @@ from oneact_gym.cli._args import (
     positive_int,
     steps_scale_note,
     task_name,
+    wandb_session,
 )
 from oneact_gym.policies.config import PRESET_DEFAULT_STEPS, PRESETS
 from oneact_gym.tasks import EVAL_SEED, task_names
@@ -94,6 +96,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_workers_argument(parser, "augmentation processes")
     add_backend_arguments(parser)
+    add_wandb_arguments(parser)
     parser.add_argument(
         "--image-size",
         type=positive_int,
@@ -171,7 +174,10 @@ def run(args: argparse.Namespace) -> int:
             from dataclasses import replace
 
             cfg = replace(cfg, workers=ray_backend.cpus())
-        payload = run_pipeline(cfg)
+        from dataclasses import asdict
+
+        with wandb_session(args, out, {k: str(v) for k, v in asdict(cfg).items()}):
+            payload = run_pipeline(cfg)
     if not args.quiet:
         print(f"time: {time_breakdown(payload)} (wall {payload['wall_time_s']:.0f} s)")
     print(summary_line(payload))

@@ -24,6 +24,7 @@ from oneact_gym._outputs import output_lock, refuse_overlap
 from oneact_gym.cli._args import (
     UserError,
     act_overrides,
+    add_wandb_arguments,
     check_input_dir,
     check_output_dir,
     device_name,
@@ -32,6 +33,7 @@ from oneact_gym.cli._args import (
     positive_float,
     positive_int,
     steps_scale_note,
+    wandb_session,
 )
 from oneact_gym.policies.config import PRESET_DEFAULT_STEPS, PRESETS
 
@@ -116,6 +118,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--tensorboard-log", default=None, help="TensorBoard root (default: <out>/runs)"
     )
     parser.add_argument("--no-tensorboard", action="store_true", help="log nothing to TensorBoard")
+    add_wandb_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -261,7 +264,10 @@ def run(args: argparse.Namespace) -> int:
 
     # one writer per --out, from the checkpoint check to final/ (torchrun: rank 0 writes)
     with output_lock(out) if is_main_process() else contextlib.nullcontext():
-        return _train(args, out, data, tb)
+        if args.wandb and tb is None:
+            raise UserError("--wandb logs what TensorBoard logs: drop --no-tensorboard")
+        with wandb_session(args, out) if is_main_process() else contextlib.nullcontext():
+            return _train(args, out, data, tb)
 
 
 def _train(args: argparse.Namespace, out: Path, data: Path, tb: Path | None) -> int:

@@ -503,11 +503,10 @@ def log_to_tensorboard(
     writer = tensorboard_log
     own = not hasattr(writer, "add_scalar")
     if own:
-        from torch.utils.tensorboard import SummaryWriter
-
         from oneact_gym._runs import next_run_dir
+        from oneact_gym.policies.tracking import open_writer
 
-        writer = SummaryWriter(str(next_run_dir(tensorboard_log, tb_log_name)))
+        writer = open_writer(next_run_dir(tensorboard_log, tb_log_name))
     try:
         writer.add_scalar("eval/success_rate", result.success_rate, step)
         writer.add_scalar("eval/episode_length", result.mean_episode_length, step)
@@ -515,6 +514,10 @@ def log_to_tensorboard(
             writer.add_scalar("ensemble/resets", result.mean_resets, step)
         if math.isfinite(result.mean_k):
             writer.add_scalar("ensemble/k_position", result.mean_k, step)
+        if result.videos:  # the first rollout of this evaluation, as a video
+            from oneact_gym.policies.tracking import add_video_file
+
+            add_video_file(writer, "eval/rollout", result.videos[0], step)
     finally:
         if own:
             writer.close()

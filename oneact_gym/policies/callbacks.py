@@ -340,7 +340,7 @@ class TensorBoardCallback(BaseCallback):
         self.log_root, self.name = log_root, name
 
     def on_training_start(self) -> None:
-        from torch.utils.tensorboard import SummaryWriter
+        from oneact_gym.policies.tracking import open_writer
 
         s = self.state
         assert s is not None
@@ -348,7 +348,8 @@ class TensorBoardCallback(BaseCallback):
             s.run_dir = next_run_dir(self.log_root, self.name)
         s.run_dir.mkdir(parents=True, exist_ok=True)
         purge = s.step + 1 if s.resumed else None
-        s.writer = SummaryWriter(str(s.run_dir), purge_step=purge)
+        # TensorBoard, and W&B beside it inside policies.tracking.wandb_tracking (--wandb)
+        s.writer = open_writer(s.run_dir, purge_step=purge, main=True)
         if not s.resumed:
             _log_run_start(s)
 
@@ -390,6 +391,8 @@ def _log_run_start(s: TrainState) -> None:
     for summary in (exp, ssi, sei):
         fw.add_summary(summary)
     s.writer.add_text("config", "```\n" + json.dumps(hp, indent=2) + "\n```", 0)
+    if hasattr(s.writer, "log_hparams"):  # W&B beside TensorBoard: the same hyper-parameters
+        s.writer.log_hparams(hp)
     if cfg.cameras and ds.images is not None:
         g = torch.Generator().manual_seed(s.seed + 1)  # own generator: logging must not shift RNG
         batch = ds.sample(8, cfg.chunk_size, g).select_cameras(s.camera_index)
