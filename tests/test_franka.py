@@ -296,7 +296,8 @@ def test_deploy_example_trains_in_a_temporary_folder_it_removes(tmp_path):
         env={**os.environ, "TMPDIR": str(tmp)},
     )
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "state policy trained 2 steps on 2 demos on FrankaEnv (simulated backend, push" in r.stdout
+    assert "state policy trained 2 steps on 2 demos on FrankaEnv (simulated backend, push" \
+        in r.stdout
     assert [p.name for p in tmp.iterdir() if not p.name.startswith("torch")] == []
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tmp"]  # nothing in the cwd either
 
