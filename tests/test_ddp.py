@@ -103,11 +103,13 @@ def test_rank_zero_alone_writes_one_set_of_outputs(runs):
     events = [f for f in files if f.startswith("runs/")]
     assert len(events) == 1 and events[0].startswith("runs/act_1/events.out.tfevents")
     assert [f for f in files if not f.startswith("runs/")] == [
+        "best/README.md",  # the model card of each saved policy
         "best/policy.json",
         "best/weights.pt",
         "checkpoints/last.pt",
         "checkpoints/prev.pt",
         f"curve_{STEPS}.json",
+        "final/README.md",
         "final/policy.json",
         "final/weights.pt",
     ]

@@ -207,7 +207,8 @@ def test_task_name_errors_keep_their_messages(tmp_path: Path):
     names = str(task_names())  # every registered task, built-in ones first
     with pytest.raises(DemonstrationError) as info:
         Demonstration.from_arrays("pour", *args, sample_rate_hz=25.0)
-    assert str(info.value) == f"task: unknown task 'pour'; use one of {names}"
+    assert str(info.value).startswith(f"task: unknown task 'pour'; use one of {names} ")
+    assert "oneact-gym --import MODULE" in str(info.value)  # how to add a task of one's own
     with pytest.raises(DemonstrationError) as info:
         Demonstration.from_arrays(3, *args, sample_rate_hz=25.0)  # type: ignore[arg-type]
     assert str(info.value) == f"task: expected a string, got 3; use one of {names}"
@@ -215,7 +216,7 @@ def test_task_name_errors_keep_their_messages(tmp_path: Path):
     path.write_text(json.dumps(_published(task_name="wipe")))
     with pytest.raises(DemonstrationError) as info:
         Demonstration.load(path)
-    assert str(info.value) == f"{path}: task_name: unknown task 'wipe'; use one of {names}"
+    assert str(info.value).startswith(f"{path}: task_name: unknown task 'wipe'; use one of {names}")
 
 
 # --------------------------------------------------------------------------- our file format
