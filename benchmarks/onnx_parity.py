@@ -31,10 +31,11 @@ def _observations(policy: Any, n: int, data: Path | None, seed: int = 0) -> dict
     rng = np.random.default_rng(seed)
     cfg, proc = policy.config, policy.processor
     if data is not None:
-        from oneact_gym.policies import ChunkDataset
+        from oneact_gym.data.episodes import read_episode
 
-        ds = ChunkDataset.from_folder(data, cameras=tuple(cfg.cameras))
-        eps = [ds.episodes[i % len(ds.episodes)] for i in range(n)]
+        files = sorted(Path(data).glob("episode_*.hdf5"))[:50]
+        loaded = [read_episode(f, load_images=bool(cfg.cameras)) for f in files]
+        eps = [loaded[i % len(loaded)] for i in range(n)]
         pick = [(e, int(rng.integers(len(e.action)))) for e in eps]
         obs: dict[str, Any] = {"state": np.stack([e.qpos[t] for e, t in pick])}
         if cfg.use_scene:
