@@ -6,7 +6,7 @@ from :func:`progress`. Where stderr is a terminal it is a tqdm bar. Where it is 
 segments, so it writes a plain line instead each time another 5 % is done (and at least 5 s
 after the previous line), and once at the end::
 
-    train ACT: 400/2000 step (20 %), l1=0.1432 kl=0.021; 7.1 step/s, elapsed 56 s, ETA 3 min 45 s
+    train ACT: 400/2000 step (20 %), l1=0.1432 kl=0.021; 7.1 step/s, elapsed 56 s, ETA 3.8 min
 
 ``ONEACT_PROGRESS=bar`` or ``=lines`` overrides the choice (``lines`` in a terminal, say).
 """
@@ -19,21 +19,12 @@ import time
 from collections.abc import Iterable, Iterator
 from typing import IO, Any
 
+from oneact_gym._text import duration
+
 #: a plain line each time this fraction of the total more is done
 LINE_EVERY_FRACTION = 0.05
 #: ... and at least this long after the previous line [s] (the last line always)
 LINE_MIN_INTERVAL_S = 5.0
-
-
-def _duration(seconds: float) -> str:
-    seconds = max(0.0, seconds)
-    if seconds < 60:
-        return f"{seconds:.0f} s"
-    minutes, sec = divmod(int(round(seconds)), 60)
-    if minutes < 60:
-        return f"{minutes} min {sec} s"
-    hours, minutes = divmod(minutes, 60)
-    return f"{hours} h {minutes} min"
 
 
 class LineProgress:
@@ -118,9 +109,9 @@ class LineProgress:
             parts.append(f"{self.n} {self.unit}")
         if self._postfix:
             parts.append(f", {self._postfix}")
-        parts.append(f"; {rate:.3g} {self.unit}/s, elapsed {_duration(elapsed)}")
+        parts.append(f"; {rate:.3g} {self.unit}/s, elapsed {duration(elapsed)}")
         if self.total and rate > 0 and self.n < self.total:
-            parts.append(f", ETA {_duration((self.total - self.n) / rate)}")
+            parts.append(f", ETA {duration((self.total - self.n) / rate)}")
         return "".join(parts)
 
     def _line(self, now: float) -> None:

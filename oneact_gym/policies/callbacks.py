@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from oneact_gym._runs import next_run_dir
+from oneact_gym._text import duration
 from oneact_gym.policies.checkpoint import rng_state, save_checkpoint
 from oneact_gym.policies.train_state import TrainablePolicy, TrainState
 
@@ -400,14 +401,6 @@ def _log_run_start(s: TrainState) -> None:
             s.writer.add_images(f"batch/{cam}", batch.images[:, j], 0, dataformats="NHWC")
 
 
-def _duration(seconds: float) -> str:
-    if seconds < 120:
-        return f"{seconds:.0f} s"
-    if seconds < 7200:
-        return f"{seconds / 60:.1f} min"
-    return f"{seconds / 3600:.1f} h"
-
-
 def describe_inputs(policy: TrainablePolicy) -> str:
     """``"state + scene (6)"`` / ``"state + cameras wrist, iso (96x96 px)"``."""
     cfg = policy.config
@@ -469,7 +462,7 @@ class ProgressCallback(BaseCallback):
             self._say(
                 f"training ACT on {s.policy.device}: inputs {describe_inputs(s.policy)}, "
                 f"{n_params / 1e6:.2f} M parameters, batch {s.policy.config.batch_size}; "
-                f"~{per_step:.2g} s/step -> ~{_duration(per_step * todo)} for {todo} steps"
+                f"~{per_step:.2g} s/step -> ~{duration(per_step * todo)} for {todo} steps"
             )
         return True
 
