@@ -125,17 +125,15 @@ CONSTRUCTOR_KWARGS: dict[str, str] = {
 def constructor_problems(entry_point: Any) -> list[str]:
     """What the constructor ``entry_point`` (``"module:Class"`` or a callable) lacks of
     :data:`CONSTRUCTOR_KWARGS`, one line (empty: ok, or a signature Python cannot read)."""
-    import importlib
     import inspect
+
+    from gymnasium.envs.registration import load_env_creator
 
     target = entry_point
     if isinstance(entry_point, str):
-        module, _, attr = entry_point.partition(":")
-        try:
-            target = importlib.import_module(module)
-            for part in attr.split("."):
-                target = getattr(target, part)
-        except (ImportError, AttributeError) as exc:
+        try:  # as gym.make resolves it
+            target = load_env_creator(entry_point)
+        except (ImportError, AttributeError, ValueError) as exc:
             return [f"its entry point {entry_point!r} cannot be imported: {exc}"]
     try:
         params = inspect.signature(target).parameters
