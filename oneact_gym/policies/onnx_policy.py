@@ -55,27 +55,21 @@ def _head(policy: Any) -> Any:
     use_scene, cams = bool(policy.config.use_scene), tuple(policy.config.cameras)
 
     class ChunkHead(torch.nn.Module):
+        """The processor's own normalisation around the network (its statistics become
+        constants of the graph)."""
+
         def __init__(self) -> None:
             super().__init__()
             self.model = model
-            for key in ("state", "scene", "action"):
-                if key == "scene" and not use_scene:
-                    continue
-                mean, std = proc._tensors[key]
-                self.register_buffer(f"{key}_mean", mean.detach().to("cpu", torch.float32))
-                self.register_buffer(f"{key}_std", std.detach().to("cpu", torch.float32))
 
         def forward(self, state: Any, *rest: Any) -> Any:
             it = iter(rest)
-            scene = next(it) if use_scene else None
-            images = next(it) if cams else None
-            kw = {"state": (state - self.state_mean) / self.state_std}
-            if scene is not None:
-                kw["scene"] = (scene - self.scene_mean) / self.scene_std
-            if images is not None:
-                kw["images"] = images
-            pred = self.model(**kw)[0]
-            return pred * self.action_std + self.action_mean
+            kw = {"state": proc.normalize("state", state)}
+            if use_scene:
+                kw["scene"] = proc.normalize("scene", next(it))
+            if cams:
+                kw["images"] = next(it)
+            return proc.unnormalize("action", self.model(**kw)[0])
 
     return ChunkHead().eval()
 
@@ -101,7 +95,7 @@ def export_onnx(policy: Any, path: str | os.PathLike, opset: int = 18) -> Path:
     cpu = policy.to("cpu") if str(policy.device) != "cpu" else policy
     head = _head(cpu)
     cfg = cpu.config
-    names, example, dims = ["state"], [torch.zeros(2, cpu.processor.dims["state"])], {}
+    names, example = ["state"], [torch.zeros(2, cpu.processor.dims["state"])]
     if cfg.use_scene:
         names.append("scene")
         example.append(torch.zeros(2, cpu.processor.dims["scene"]))
