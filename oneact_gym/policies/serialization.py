@@ -34,6 +34,7 @@ from oneact_gym._dirswap import fsync_dir, replace_folder
 from oneact_gym._inputs import read_text
 from oneact_gym._io import atomic_write, atomic_write_text, disk_full_as_oserror
 from oneact_gym.policies._format import FORMAT_NAME, FORMAT_VERSION, check_record
+from oneact_gym.policies.model_card import MODEL_CARD_FILE, render_model_card
 
 __all__ = [
     "CONFIG_FILE",
@@ -89,8 +90,6 @@ def write_policy_folder(
     """
     path = Path(path)
     state = {k: v.detach().cpu() for k, v in state_dict.items()}
-    from oneact_gym.policies.model_card import MODEL_CARD_FILE, render_model_card
-
     if not _replaceable(path):
         path.mkdir(parents=True, exist_ok=True)
         atomic_write(path / WEIGHTS_FILE, lambda tmp: save_tensors(state, tmp))
@@ -144,7 +143,7 @@ def _replaceable(path: Path) -> bool:
         return True
     if not path.is_dir():
         return False  # mkdir below names it
-    own = (CONFIG_FILE, WEIGHTS_FILE, "README.md")
+    own = (CONFIG_FILE, WEIGHTS_FILE, MODEL_CARD_FILE)
     temp = tuple(f".{n}." for n in own)
     return all(
         e.name in own or (e.name.startswith(temp) and e.name.endswith(".tmp"))
