@@ -244,6 +244,11 @@ _LOADED: dict[str, ModuleType] = {}
 _ENTRY_POINTS_LOADED = False
 
 
+def _module_key(name: str) -> str:
+    """A ``.py`` file as its absolute path (the same file from any folder), a module as named."""
+    return str(Path(name).resolve()) if name.endswith(".py") else name
+
+
 def import_task_module(name: str) -> ModuleType:
     """Import a module that registers tasks: a dotted name (the current folder is on the path,
     as for ``python -m``), or the path of a ``.py`` file (imported under its file name, with its
@@ -252,7 +257,7 @@ def import_task_module(name: str) -> ModuleType:
     Raises:
         ValueError: the module cannot be found or raised while importing (one line, the cause).
     """
-    key = str(Path(name).resolve()) if name.endswith(".py") else name
+    key = _module_key(name)
     if key in _LOADED:
         return _LOADED[key]
     try:
@@ -299,7 +304,7 @@ def load_user_tasks(modules: tuple[str, ...] | list[str] = ()) -> None:
     global _ENTRY_POINTS_LOADED
     listed = [m for m in os.environ.get(IMPORT_ENV, "").split(os.pathsep) if m]
     for name in modules:
-        entry = str(Path(name).resolve()) if name.endswith(".py") else name
+        entry = _module_key(name)
         if entry not in listed:
             listed.append(entry)
     if listed:
