@@ -576,3 +576,19 @@ def test_a_command_is_one_module_and_one_line_in_commands(tmp_path, monkeypatch,
     assert main(["hello", "--times", "-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["oneact-gym hello: error: --times must be >= 0"]
+
+
+def test_eval_takes_a_camera_policy_of_ours(tmp_path, capsys):
+    """`eval` builds the env with the policy's cameras and image side (an int, as the envs
+    take it; the config holds (height, width))."""
+    from oneact_gym.policies import ActionChunkPolicy
+
+    data = write_synthetic_dataset(tmp_path / "data", n_episodes=4, length=12,
+                                   cameras=("wrist", "iso"), image_size=32)  # fmt: skip
+    policy = ActionChunkPolicy.from_dataset(data, preset="cpu-pixels", hidden_dim=32, n_heads=2,
+                                            dim_feedforward=64, chunk_size=8)  # fmt: skip
+    folder = policy.save(tmp_path / "p")
+    argv = ["eval", str(folder), "--episodes", "1", "--modes", "none", "--max-steps", "3",
+            "--out", str(tmp_path / "ev")]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    assert "(pixels observations)" in capsys.readouterr().out

@@ -66,7 +66,8 @@ def load_chunk_policy(path: str | os.PathLike, device: str) -> tuple[Any, dict, 
     cfg = ours.config
     kw: dict = {"obs_mode": "state"}
     if cfg.cameras:
-        kw = {"obs_mode": "both" if cfg.use_scene else "pixels", "image_size": cfg.image_size}
+        # the envs take one side [px]; the config holds (height, width) of square images
+        kw = {"obs_mode": "both" if cfg.use_scene else "pixels", "image_size": cfg.image_size[0]}
     # the key of the weights loaded, not of what the folder holds by now
     return ours, kw, str(ours.weights_sha256 or "")[:16], "oneact-gym ACT"
 
