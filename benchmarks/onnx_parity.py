@@ -77,6 +77,7 @@ def row(folder: Path, episodes: int, data: Path | None) -> list[str]:
     from oneact_gym.evaluation import evaluate_success
     from oneact_gym.evaluation.envs import eval_env_kwargs
     from oneact_gym.policies import ActionChunkPolicy
+    from oneact_gym.policies.factory import load_chunk_policy
     from oneact_gym.policies.onnx_policy import OnnxChunkPolicy, export_onnx
     from oneact_gym.tasks import get_task
 
@@ -91,8 +92,7 @@ def row(folder: Path, episodes: int, data: Path | None) -> list[str]:
     torch_ms = _latency_ms(policy.predict_chunk, obs)
     onnx_ms = _latency_ms(onnx.predict_chunk, obs)
     cfg = policy.config
-    obs_mode = "state" if not cfg.cameras else ("both" if cfg.use_scene else "pixels")
-    kw = eval_env_kwargs(obs_mode, cfg.image_size[0] if cfg.cameras else None)
+    kw = eval_env_kwargs(**load_chunk_policy(folder, "cpu")[1])  # the env `oneact-gym eval` builds
     env_id = get_task(policy.task).env_id
     results = [
         evaluate_success(TemporalEnsembleWrapper(p, mode="none"), env_id, n_episodes=episodes,
