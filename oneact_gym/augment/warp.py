@@ -356,7 +356,7 @@ def warp_demo(
 
     Args:
         demo: the recorded demonstration.
-        live_positions: body -> live [x, y, z] [m] for "ee" and the task's anchor bodies.
+        live_positions: body -> live ``[x, y, z]`` [m] for "ee" and the task's anchor bodies.
         blend_steps: samples on each side of every boundary between two segments over which
             the two transforms of the same point are cross-faded with a cosine ramp (weight 1/2
             at the anchor), so the waypoints do not jump there. 0 = no blending. The window is

@@ -21,12 +21,15 @@ env alike.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from oneact_gym.demo.value import Anchor, Demonstration
 from oneact_gym.envs.protocol import check_task_env
+
+if TYPE_CHECKING:
+    import gymnasium as gym
 
 __all__ = ["DemoRecorder"]
 
@@ -54,7 +57,7 @@ class DemoRecorder:
         demo = rec.finish()
     """
 
-    def __init__(self, env, source: str = "teleoperation") -> None:
+    def __init__(self, env: gym.Env, source: str = "teleoperation") -> None:
         check_task_env(env)
         self.env = env.unwrapped
         if not callable(getattr(self.env, "finger_width", None)):

@@ -110,8 +110,9 @@ class ConsensusEnsembler(ChunkRule):
     """The ``consensus`` rule for ``n_envs`` streams (the rule: module doc).
 
     Args:
-        chunk_size, action_dim, n_envs: ``H``, ``A`` (>= 3: the first 3 dims are the position,
-            metres) and the number of streams.
+        chunk_size: ``H``, the chunk length [steps].
+        action_dim: ``A`` (>= 3: the first 3 dims are the position, metres).
+        n_envs: the number of streams.
         **params: :class:`ConsensusConfig` fields.
 
     Each stream keeps its last ``K = min(horizon, ceil(H / m))`` chunks in a ring buffer; the

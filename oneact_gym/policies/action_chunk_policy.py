@@ -420,8 +420,12 @@ class ActionChunkPolicy:
         Args:
             dataset: a dataset folder or a loaded :class:`ChunkDataset`.
             total_steps: the step count to reach.
-            eval_env, eval_every, progress_bar, tensorboard_log, tb_log_name: see
-                :class:`~oneact_gym.policies.training.TrainSettings`.
+            eval_env: an env for the periodic success-rate evaluation (``None``: none).
+            eval_every: steps between those evaluations.
+            progress_bar: show the training bar (plain lines when the output is not a
+                terminal).
+            tensorboard_log: TensorBoard root (``None``: no logging).
+            tb_log_name: run name prefix under ``tensorboard_log``.
             resume: continue from ``<out_dir>/checkpoints/last.pt`` (``prev.pt`` when that is
                 unusable); with no checkpoint it raises ``FileNotFoundError`` rather than start
                 over over an earlier run's ``best/``.
