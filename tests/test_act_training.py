@@ -723,3 +723,27 @@ def test_trainer_modules_do_not_import_the_policy():
             a.name for node in ast.walk(tree) if isinstance(node, ast.Import) for a in node.names
         }
         assert not any("action_chunk_policy" in (m or "") for m in imported), name
+
+
+def test_a_commands_threads_reach_training(syn):
+    """``run --threads 2`` (``set_torch_threads(2)``) trains on two threads; without a request
+    the state-input model trains on one, and the count is restored afterwards."""
+    from oneact_gym.policies.devices import requested_threads, set_torch_threads
+    from oneact_gym.policies.training import TrainSettings
+
+    _, ds = syn
+    policy = ActionChunkPolicy.from_dataset(ds, preset="cpu", device="cpu", seed=0, **TINY)
+    seen: list[int] = []
+    before = torch.get_num_threads()
+    try:
+        set_torch_threads(2, "cpu")
+        assert requested_threads() == 2 and TrainSettings().threads_for(policy) == 2
+        policy.learn(ds, 2, progress_bar=False, tensorboard_log=None,
+                     callback=lambda info: seen.append(torch.get_num_threads()))  # fmt: skip
+        set_torch_threads(None, "cpu")
+        assert requested_threads() is None and TrainSettings().threads_for(policy) == 1
+        assert TrainSettings(torch_threads=3).threads_for(policy) == 3
+    finally:
+        set_torch_threads(None, "cpu")
+        torch.set_num_threads(before)
+    assert seen == [2, 2]

@@ -234,7 +234,9 @@ def test_an_unguarded_script_with_workers_fails_fast_naming_the_fix(tmp_path):
 
 
 def _quick_tour() -> str:
-    match = re.search(r"## Quick tour\n\n```python\n(.*?)```", _README.read_text(), re.S)
+    # (a <!-- docs: ... --> marker may sit above the block: docs/scripts/code_blocks.py)
+    pattern = r"## Quick tour\n\n(?:<!--[^\n]*-->\n)?```python\n(.*?)```"
+    match = re.search(pattern, _README.read_text(), re.S)
     assert match, "README.md has no Quick tour python block"
     return match.group(1)
 

@@ -15,7 +15,13 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     import torch
 
-__all__ = ["check_device", "resolve_device", "set_torch_threads", "torch_threads"]
+__all__ = [
+    "check_device",
+    "requested_threads",
+    "resolve_device",
+    "set_torch_threads",
+    "torch_threads",
+]
 
 _DEVICE = re.compile(r"auto|cpu|cuda(:\d+)?")
 
@@ -40,8 +46,16 @@ def check_device(device: str, field: str = "device") -> str:
     return device
 
 
+#: the thread count a command asked for (``--threads N``), which training also uses
+_REQUESTED_THREADS: int | None = None
+
+
 def set_torch_threads(threads: int | None, device: str = "auto") -> None:
     """Set torch's intra-op threads; ``None`` means 1 on a CPU-only run, else torch's default.
+
+    An explicit ``threads`` is also what training uses (:func:`requested_threads`, read by
+    ``TrainSettings(torch_threads="auto")``), so ``oneact-gym run --threads 2`` trains on two
+    threads; ``None`` clears that request.
 
     Why 1: on a 2-core machine shared with other jobs, torch's default (one thread per core)
     made an ACT ``cpu``-preset training step ~15x slower (measured: ~4 s/step vs 0.23 s/step with
@@ -49,11 +63,19 @@ def set_torch_threads(threads: int | None, device: str = "auto") -> None:
     """
     import torch
 
+    global _REQUESTED_THREADS
+    _REQUESTED_THREADS = None if threads is None else max(1, int(threads))
     if threads is None:
         if device not in ("auto", "cpu") or torch.cuda.is_available():
             return
         threads = 1
     torch.set_num_threads(max(1, int(threads)))
+
+
+def requested_threads() -> int | None:
+    """The intra-op thread count the running command asked for with :func:`set_torch_threads`
+    (``--threads``), ``None`` when it asked for none."""
+    return _REQUESTED_THREADS
 
 
 def resolve_device(device: str | torch.device) -> torch.device:

@@ -54,7 +54,7 @@ from oneact_gym.policies.checkpoint import (
     restore_rng_state,
 )
 from oneact_gym.policies.dataset import ChunkDataset
-from oneact_gym.policies.devices import torch_threads
+from oneact_gym.policies.devices import requested_threads, torch_threads
 from oneact_gym.policies.distributed import DistributedTraining, from_env
 from oneact_gym.policies.train_state import TrainablePolicy, TrainResult, TrainState
 
@@ -108,7 +108,9 @@ class TrainSettings:
             policy's seed). Same seed + same data -> same weights on CPU.
         restore_best: end with the best-validation weights instead of the last ones.
         torch_threads: intra-op threads while training (restored afterwards). ``None`` leaves
-            torch's setting; ``"auto"`` uses 1 thread for the state-input variant on CPU (on
+            torch's setting; ``"auto"`` uses the command's ``--threads`` where it gave one
+            (:func:`~oneact_gym.policies.devices.requested_threads`), else 1 thread for the
+            state-input variant on CPU (on
             the 2-core machine a second thread gained 1.6x when idle, but with another torch
             job running the spinning OpenMP threads slowed a step from 0.1 s to 3.3 s;
             docs/act.md) and torch's setting for camera models and GPUs.
@@ -157,6 +159,8 @@ class TrainSettings:
     def threads_for(self, policy: TrainablePolicy) -> int | None:
         """The thread count ``torch_threads`` means for ``policy`` (``None``: unchanged)."""
         if self.torch_threads == "auto":
+            if requested_threads() is not None:  # the command's --threads
+                return requested_threads()
             # the shallow camera net (cpu-pixels) is as small: 236 vs 719 ms/step on 1 vs 2
             # threads with other jobs running (docs/act.md)
             cfg = policy.config

@@ -38,9 +38,10 @@ __all__ = ["fill_grid", "model_resources", "pending_models"]
 _NOT_RETURNED = ("checkpoints",)
 
 
-def model_resources(config: BenchConfig) -> dict[str, float]:
-    """What one model task asks Ray for: one CPU, plus one GPU when ``config.device`` is CUDA."""
-    return {"num_cpus": 1, "num_gpus": 1 if config.device.startswith("cuda") else 0}
+def model_resources(config: BenchConfig, threads: int | None = None) -> dict[str, float]:
+    """What one model task asks Ray for: a CPU per training thread (``threads``, the driver's
+    ``--threads``; one when ``None``), plus one GPU when ``config.device`` is CUDA."""
+    return {"num_cpus": threads or 1, "num_gpus": 1 if config.device.startswith("cuda") else 0}
 
 
 def _model_complete(
@@ -109,15 +110,21 @@ def _folder_files(root: Path) -> dict[str, bytes]:
 
 
 def _model_task(
-    config: BenchConfig, task: str, n_demos: int, seed: int, data: dict[str, bytes], threads: int
+    config: BenchConfig,
+    task: str,
+    n_demos: int,
+    seed: int,
+    data: dict[str, bytes],
+    threads: int | None,
 ) -> dict[str, bytes]:
-    """Body of one model task: train + evaluate in a scratch folder, return the files made."""
-    import torch
-
+    """Body of one model task: train + evaluate in a scratch folder, return the files made.
+    ``threads``: the driver's ``--threads`` (``None``: none given), so that a model trains on
+    the same thread count, hence to the same weights, as the local bench."""
+    from oneact_gym.policies.devices import set_torch_threads
     from oneact_gym.tasks import load_user_tasks
 
     load_user_tasks()  # the driver's --import modules and task entry points
-    torch.set_num_threads(int(threads))
+    set_torch_threads(threads, config.device)
     with tempfile.TemporaryDirectory(prefix="oneact-ray-bench-") as tmp:
         out = Path(tmp)
         data_dir = out / "data" / task
@@ -157,12 +164,12 @@ def fill_grid(
     Raises:
         ImportError: Ray is not installed (one line with the install hint).
     """
-    import torch
+    from oneact_gym.policies.devices import requested_threads
 
     ray = import_ray()
     out = Path(out)
-    remote = ray.remote(_model_task).options(**model_resources(config), max_retries=0)
-    threads = torch.get_num_threads()
+    threads = requested_threads()
+    remote = ray.remote(_model_task).options(**model_resources(config, threads), max_retries=0)
     refs: dict[Any, tuple[str, int, int]] = {}
     for task in config.tasks:
         data_dir, _ = task_dataset(config, out, task, progress_bar)
