@@ -7,7 +7,13 @@ are imported lazily (PEP 562): ``import oneact_gym`` does not import torch.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import os
+
+# before torch loads libgomp: waiting OpenMP threads sleep instead of spinning, so that two
+# trainings on two threads each on a shared machine run at 0.8x, not 0.25x (docs/act.md)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from typing import TYPE_CHECKING  # noqa: E402
 
 from oneact_gym import _moved
 from oneact_gym._gl_preload import preload_triton_for_egl

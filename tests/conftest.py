@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
+import os
+
+# the tests' models are tiny: one training thread each (a default of 2 would only add OpenMP
+# overhead and oversubscribe the 2-core CI machine when tests start processes side by side);
+# set before torch loads, and inherited by the commands the tests start
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym  # noqa: E402
 import pytest
 from oneact_gym.wrappers import DemoAugmentationEnv
 

@@ -727,8 +727,12 @@ def test_trainer_modules_do_not_import_the_policy():
 
 def test_a_commands_threads_reach_training(syn):
     """``run --threads 2`` (``set_torch_threads(2)``) trains on two threads; without a request
-    the state-input model trains on one, and the count is restored afterwards."""
-    from oneact_gym.policies.devices import requested_threads, set_torch_threads
+    the state-input model trains on the default count, and the count is restored afterwards."""
+    from oneact_gym.policies.devices import (
+        default_train_threads,
+        requested_threads,
+        set_torch_threads,
+    )
     from oneact_gym.policies.training import TrainSettings
 
     _, ds = syn
@@ -741,9 +745,30 @@ def test_a_commands_threads_reach_training(syn):
         policy.learn(ds, 2, progress_bar=False, tensorboard_log=None,
                      callback=lambda info: seen.append(torch.get_num_threads()))  # fmt: skip
         set_torch_threads(None, "cpu")
-        assert requested_threads() is None and TrainSettings().threads_for(policy) == 1
+        assert requested_threads() is None
+        assert TrainSettings().threads_for(policy) == default_train_threads()
         assert TrainSettings(torch_threads=3).threads_for(policy) == 3
     finally:
         set_torch_threads(None, "cpu")
         torch.set_num_threads(before)
     assert seen == [2, 2]
+
+
+def test_default_training_threads(monkeypatch):
+    """Two threads where the process has two cores; OMP_NUM_THREADS (torchrun, Ray, Slurm)
+    caps it; never more than two (the count is part of what makes the weights)."""
+    from oneact_gym import _cpus
+    from oneact_gym.policies import devices
+
+    monkeypatch.setattr(devices, "usable_cpus", lambda: 16)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    assert devices.default_train_threads() == 2
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert devices.default_train_threads() == 1
+    monkeypatch.setenv("OMP_NUM_THREADS", "8")
+    assert devices.default_train_threads() == 2
+    monkeypatch.setenv("OMP_NUM_THREADS", "not a number")
+    assert devices.default_train_threads() == 2
+    monkeypatch.setattr(devices, "usable_cpus", lambda: 1)
+    assert devices.default_train_threads() == 1
+    assert _cpus.usable_cpus() >= 1

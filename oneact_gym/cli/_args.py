@@ -24,6 +24,7 @@ __all__ = [
     "act_overrides",
     "add_backend_arguments",
     "add_workers_argument",
+    "default_local_workers",
     "backend_session",
     "check_input_dir",
     "check_input_file",
@@ -346,14 +347,29 @@ def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+#: most augmentation processes a command starts by default (each imports the simulator)
+MAX_DEFAULT_WORKERS = 4
+
+
+def default_local_workers() -> int:
+    """Augmentation processes when ``--workers`` is not given and the backend is local: this
+    machine's usable cores, at most :data:`MAX_DEFAULT_WORKERS` (100 push replays: 13.9 s on
+    one, 7.8 s on two; the dataset is the same for any number)."""
+    from oneact_gym._cpus import usable_cpus
+
+    return min(MAX_DEFAULT_WORKERS, usable_cpus())
+
+
 def add_workers_argument(parser: argparse.ArgumentParser, what: str) -> None:
-    """``--workers`` (default ``None``: 1 locally, the cluster's CPUs under ``--backend ray``)."""
+    """``--workers`` (default ``None``: :func:`default_local_workers` locally, the cluster's
+    CPUs under ``--backend ray``)."""
     parser.add_argument(
         "--workers",
         type=positive_int,
         default=None,
-        help=f"{what} (default 1), or Ray replay actors with --backend ray (default: the "
-        "cluster's CPUs); the dataset is the same for any number",
+        help=f"{what} (default: this machine's cores, at most {MAX_DEFAULT_WORKERS}), or Ray "
+        "replay actors with --backend ray (default: the cluster's CPUs); the dataset is the "
+        "same for any number",
     )
 
 

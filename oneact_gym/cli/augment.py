@@ -13,6 +13,7 @@ from oneact_gym.cli._args import (
     backend_session,
     check_input_file,
     check_output_dir,
+    default_local_workers,
     nonnegative_int,
     positive_float,
     positive_int,
@@ -110,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         with backend_session(args) as ray_backend:
-            workers = args.workers or (ray_backend.cpus() if ray_backend else 1)
+            local = default_local_workers()
+            workers = args.workers or (ray_backend.cpus() if ray_backend else local)
             report = aug.generate(
                 args.demos,
                 args.out,

@@ -118,7 +118,7 @@ class RunConfig:
     modes: tuple[str, ...] = ALL_MODES
     episodes: int = 50
     eval_seed: int = EVAL_SEED
-    n_envs: int = 4
+    n_envs: int = 8
     seed: int = 0
     workers: int = 1
     image_size: int | None = None

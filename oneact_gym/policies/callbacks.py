@@ -459,8 +459,12 @@ class ProgressCallback(BaseCallback):
             per_step = (time.perf_counter() - self._t0) / done
             todo = s.total_steps - s.start_step
             n_params = sum(p.numel() for p in s.policy.model.parameters())
+            import torch
+
+            dev = s.policy.device
+            on = f"{dev} ({torch.get_num_threads()} threads)" if dev.type == "cpu" else str(dev)
             self._say(
-                f"training ACT on {s.policy.device}: inputs {describe_inputs(s.policy)}, "
+                f"training ACT on {on}: inputs {describe_inputs(s.policy)}, "
                 f"{n_params / 1e6:.2f} M parameters, batch {s.policy.config.batch_size}; "
                 f"~{per_step:.2g} s/step -> ~{duration(per_step * todo)} for {todo} steps"
             )

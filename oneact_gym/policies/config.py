@@ -338,7 +338,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     ),
     # small enough for a 2-core CPU; see docs/act.md for the runs that chose it. dropout 0:
     # drawing the dropout masks costs ~40 % of a CPU step, and on 100 augmented push demos the
-    # model without it learned faster (val/l1 0.108 vs 0.140 at 3000 steps, both 100 % success)
+    # model without it learned faster (val/l1 0.108 vs 0.140 at 3000 steps, both 100 % success).
+    # Batch 128 at lr 3e-4 for 750 steps (#29, docs/results.md "The first run in three
+    # minutes"): the success of 2000 steps at batch 64 and lr 1e-4 in half the samples
     "cpu": dict(
         chunk_size=25,
         hidden_dim=128,
@@ -350,20 +352,25 @@ PRESETS: dict[str, dict[str, Any]] = {
         latent_dim=32,
         dropout=0.0,
         kl_weight=10.0,
-        lr=1e-4,
+        lr=3e-4,
         lr_backbone=1e-5,
         weight_decay=1e-4,
-        batch_size=64,
+        batch_size=128,
         lr_schedule="constant",
         pretrained_backbone=False,
     ),
 }
+#: the ``cpu`` preset before #29 (batch 64, lr 1e-4, 2000 steps): the Table 1 grid of
+#: docs/results.md was measured with it and ``bench`` keeps it until that grid is measured
+#: again with the new one (``run --set batch_size=64 lr=1e-4 --steps 2000`` is the old main job)
+CPU_PRESET_BEFORE_29: dict[str, Any] = {"batch_size": 64, "lr": 1e-4}
 # camera input on a CPU: the "cpu" transformer over one token per camera, made of 32
 # spatial-softmax keypoints of a 3-layer conv net at 64 px, random shifts in training.
 # docs/act.md has the measurements that chose it (a ResNet18 trunk, even cut after its first
 # stage, or one token per keypoint cost 2-10x the step time)
 PRESETS["cpu-pixels"] = dict(
     PRESETS["cpu"],
+    batch_size=64,
     # 3e-4 for both: at 1000 steps val/l1 0.22 vs 0.32 with the cpu preset's 1e-4 (docs/results.md)
     lr=3e-4,
     lr_backbone=3e-4,
@@ -375,9 +382,10 @@ PRESETS["cpu-pixels"] = dict(
 
 #: Training steps ``oneact-gym train`` uses when ``--steps`` is not given. ``paper``: the
 #: published 2000 epochs of 100 episodes at batch 8 (one ACT epoch samples each episode once);
-#: ``cpu``: where 100 augmented push demos reach 100 % plain-chunking success (docs/act.md).
+#: ``cpu``: 100 augmented push demos at 98-100 % plain-chunking success, every mode >= 96 %, on
+#: both training seeds (#29; docs/results.md).
 #: ``cpu-pixels``: 100 push demos reach 92 % plain chunking at 6000 steps, 54 % at 3000 (#13).
-PRESET_DEFAULT_STEPS: dict[str, int] = {"paper": 25000, "cpu": 2000, "cpu-pixels": 6000}
+PRESET_DEFAULT_STEPS: dict[str, int] = {"paper": 25000, "cpu": 750, "cpu-pixels": 6000}
 
 #: camera image side [px] ``run`` and ``bench`` use with a preset when none is given (others: 96)
 PRESET_IMAGE_SIZE: dict[str, int] = {"cpu-pixels": 64}

@@ -8,15 +8,19 @@ torch is imported inside the functions: :func:`check_device` validates a name fo
 from __future__ import annotations
 
 import contextlib
+import os
 import re
 from collections.abc import Iterator
 from typing import TYPE_CHECKING
+
+from oneact_gym._cpus import usable_cpus
 
 if TYPE_CHECKING:
     import torch
 
 __all__ = [
     "check_device",
+    "default_train_threads",
     "requested_threads",
     "resolve_device",
     "set_torch_threads",
@@ -70,6 +74,25 @@ def set_torch_threads(threads: int | None, device: str = "auto") -> None:
             return
         threads = 1
     torch.set_num_threads(max(1, int(threads)))
+
+
+def default_train_threads() -> int:
+    """Intra-op threads a small model (state input) trains with on a CPU when no count was
+    asked for: 2 where this process may use two cores or more, else 1; ``OMP_NUM_THREADS``,
+    where set, is a cap (``torchrun`` sets it to 1 per rank, Ray per worker, Slurm users per
+    task).
+
+    Measured on the 2-core machine (``benchmarks/train_speed.py``, docs/act.md "Threads"): a
+    second thread is 1.35-1.46x the samples/s when the machine is idle. With libgomp's default
+    spin-waiting, two such trainings at once ran 4x slower each than with one thread; under
+    ``OMP_WAIT_POLICY=PASSIVE``, which ``import oneact_gym`` sets unless the environment
+    sets it (before torch is imported), they ran 0.8-0.85x, and the idle gain stays. More than
+    two threads is not used: the count is part of what makes the weights (reductions sum in
+    another order with another count), so it must not depend on the machine beyond two cores.
+    """
+    cap = os.environ.get("OMP_NUM_THREADS", "").strip()
+    limit = int(cap) if cap.isdigit() and int(cap) >= 1 else 2
+    return max(1, min(2, limit, usable_cpus()))
 
 
 def requested_threads() -> int | None:

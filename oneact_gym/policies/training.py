@@ -54,7 +54,11 @@ from oneact_gym.policies.checkpoint import (
     restore_rng_state,
 )
 from oneact_gym.policies.dataset import ChunkDataset
-from oneact_gym.policies.devices import requested_threads, torch_threads
+from oneact_gym.policies.devices import (
+    default_train_threads,
+    requested_threads,
+    torch_threads,
+)
 from oneact_gym.policies.distributed import DistributedTraining, from_env
 from oneact_gym.policies.train_state import TrainablePolicy, TrainResult, TrainState
 
@@ -109,11 +113,11 @@ class TrainSettings:
         restore_best: end with the best-validation weights instead of the last ones.
         torch_threads: intra-op threads while training (restored afterwards). ``None`` leaves
             torch's setting; ``"auto"`` uses the command's ``--threads`` where it gave one
-            (:func:`~oneact_gym.policies.devices.requested_threads`), else 1 thread for the
-            state-input variant on CPU (on
-            the 2-core machine a second thread gained 1.6x when idle, but with another torch
-            job running the spinning OpenMP threads slowed a step from 0.1 s to 3.3 s;
-            docs/act.md) and torch's setting for camera models and GPUs.
+            (:func:`~oneact_gym.policies.devices.requested_threads`), else for the
+            state-input variant on CPU
+            :func:`~oneact_gym.policies.devices.default_train_threads` (2 where the process
+            may use two cores), 1 for the ``conv`` camera net on CPU, and torch's setting for
+            the ResNet camera models and GPUs.
     """
 
     eval_every: int = 1000
@@ -161,11 +165,14 @@ class TrainSettings:
         if self.torch_threads == "auto":
             if requested_threads() is not None:  # the command's --threads
                 return requested_threads()
-            # the shallow camera net (cpu-pixels) is as small: 236 vs 719 ms/step on 1 vs 2
-            # threads with other jobs running (docs/act.md)
             cfg = policy.config
-            small = not cfg.cameras or getattr(cfg, "backbone", None) == "conv"
-            return 1 if small and policy.device.type == "cpu" else None
+            if policy.device.type != "cpu":
+                return None
+            if not cfg.cameras:
+                return default_train_threads()
+            # the shallow camera net (cpu-pixels): 236 vs 719 ms/step on 1 vs 2 threads with
+            # other jobs running (docs/act.md), measured before OMP_WAIT_POLICY=PASSIVE
+            return 1 if getattr(cfg, "backbone", None) == "conv" else None
         return None if self.torch_threads is None else int(self.torch_threads)
 
 

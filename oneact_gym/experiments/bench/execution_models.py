@@ -45,10 +45,12 @@ def ensure_models(
     progress_bar: bool = False,
     early_fraction: float = EARLY_FRACTION,
     say: Callable[[str], None] = print,
+    act_overrides: dict[str, Any] | None = None,
 ) -> tuple[Any, Any]:
     """``(policy, weak_policy)`` of one (task, demos, seed), trained or loaded from ``model_dir``.
 
     ``weak_policy`` is the same run at ``early_fraction`` of its ``steps`` (``model_dir/early``).
+    ``act_overrides``: ACTConfig fields changed from the preset (the bench's, part of the keys).
     """
     from oneact_gym.policies import ActionChunkPolicy, ChunkDataset
 
@@ -58,6 +60,9 @@ def ensure_models(
     early_dir = model_dir / "early"
     early = early_steps(steps, early_fraction)
     want_early = {"dataset": dataset_key, "steps": early, "preset": preset, "seed": int(seed)}
+    overrides = dict(act_overrides or {})
+    if overrides:  # as ensure_policy keys them
+        want_early["act_overrides"] = overrides
 
     def snapshot(info: dict[str, Any]) -> None:
         if int(info["step"]) == early:
@@ -76,6 +81,7 @@ def ensure_models(
         tb_log_name=f"{task}_{tag}",
         progress_bar=progress_bar,
         dataset_key=dataset_key,
+        act_overrides=overrides,
         callback=snapshot,
     )
     trained = "cached" if tinfo["skipped"] else f"trained in {tinfo['wall_time_s']:.0f} s"
@@ -93,6 +99,7 @@ def ensure_models(
             tensorboard_log=None,
             progress_bar=progress_bar,
             dataset_key=dataset_key,
+            act_overrides=overrides,
         )
         say(
             f"[execution] {task} {tag}: weak model ({early} steps) trained in "

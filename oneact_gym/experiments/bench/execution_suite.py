@@ -175,6 +175,7 @@ def _run_task(
                     task, data_dir, model_dir, n_demos, int(cfg.steps.get(task, 3000)),
                     preset=cfg.preset, seed=seed, obs=cfg.obs, device=cfg.device,
                     tensorboard_log=out / "runs", progress_bar=progress_bar, say=say,
+                    act_overrides=cfg.act_overrides,
                 )  # fmt: skip
                 keys = (weights_key(model_dir), weights_key(model_dir / "early"))
                 cell_dir = out / "execution" / task / f"d{n_demos}_s{seed}"

@@ -169,13 +169,6 @@ class BenchConfig:
         if self.image_size is None:
             self.image_size = PRESET_IMAGE_SIZE.get(str(self.preset), 96)
         self.act_overrides = dict(self.act_overrides)
-        if self.act_overrides and self.preset is not None:
-            from oneact_gym.envs.cameras import CAMERA_NAMES
-            from oneact_gym.policies.config import make_config
-
-            # unknown or invalid --set fields fail here, before any work
-            make_config(str(self.preset), cameras=() if self.obs == "state" else CAMERA_NAMES,
-                        image_size=self.image_size, **self.act_overrides)  # fmt: skip
         try:
             self.tasks = tuple(canonical_task_name(t) for t in self.tasks)
         except ValueError:
@@ -229,6 +222,17 @@ class BenchConfig:
         check_device(self.device)
         self.demos = tuple(sorted(int(d) for d in self.demos))
         self.seeds = tuple(int(s) for s in self.seeds)
+        if self.act_overrides and self.preset is not None:
+            from oneact_gym.envs.cameras import CAMERA_NAMES
+            from oneact_gym.policies.config import make_config
+
+            # unknown or invalid --set fields fail here, before any work
+            make_config(str(self.preset), cameras=() if self.obs == "state" else CAMERA_NAMES,
+                        image_size=self.image_size, **self.act_overrides)  # fmt: skip
+        if self.preset == "cpu":  # the grid's published settings until #29 re-measures it
+            from oneact_gym.policies.config import CPU_PRESET_BEFORE_29
+
+            self.act_overrides = {**CPU_PRESET_BEFORE_29, **self.act_overrides}
 
     def variant_table(self) -> dict[str, tuple[str, dict[str, Any]]]:
         """The variants this grid evaluates: name -> (mode, params)."""

@@ -61,6 +61,8 @@ def _model_complete(
         "preset": config.preset,
         "seed": int(seed),
     }
+    if config.act_overrides:  # as ensure_policy keys them
+        want["act_overrides"] = dict(config.act_overrides)
     if read_json(model_dir / "stage.json") != want or not (model_dir / "policy.json").is_file():
         return False
     weights = weights_key(model_dir)
@@ -164,11 +166,15 @@ def fill_grid(
     Raises:
         ImportError: Ray is not installed (one line with the install hint).
     """
-    from oneact_gym.policies.devices import requested_threads
+    from oneact_gym.policies.devices import default_train_threads, requested_threads
 
     ray = import_ray()
     out = Path(out)
+    # the count a local bench trains with, given explicitly: Ray sets OMP_NUM_THREADS in its
+    # workers, which would cap the default there and change the weights
     threads = requested_threads()
+    if threads is None and config.obs == "state" and not config.device.startswith("cuda"):
+        threads = default_train_threads()
     remote = ray.remote(_model_task).options(**model_resources(config, threads), max_retries=0)
     refs: dict[Any, tuple[str, int, int]] = {}
     for task in config.tasks:
