@@ -462,7 +462,8 @@ class ProgressCallback(BaseCallback):
             import torch
 
             dev = s.policy.device
-            on = f"{dev} ({torch.get_num_threads()} threads)" if dev.type == "cpu" else str(dev)
+            n = torch.get_num_threads()
+            on = f"{dev} ({n} thread{'s' if n != 1 else ''})" if dev.type == "cpu" else str(dev)
             self._say(
                 f"training ACT on {on}: inputs {describe_inputs(s.policy)}, "
                 f"{n_params / 1e6:.2f} M parameters, batch {s.policy.config.batch_size}; "
