@@ -144,7 +144,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--device", type=device_name, default=None, help="auto, cpu, cuda, cuda:1 ..."
     )
     parser.add_argument(
-        "--threads", type=positive_int, default=None, help="torch CPU threads (default: 1 on CPU)"
+        "--threads",
+        type=positive_int,
+        default=None,
+        help="torch CPU threads for training and evaluation (default on CPU: training on 2 where "
+        "the machine has 2 cores, evaluation on 1)",
     )
     _add_policy_arguments(parser)
     parser.add_argument("--list-variants", action="store_true", help="print the variants and exit")

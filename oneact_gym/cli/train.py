@@ -99,7 +99,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--threads",
         type=positive_int,
         default=None,
-        help="torch intra-op threads while training (default: 1 for state-input models on CPU, "
+        help="torch intra-op threads while training (default: 2 for state-input models on a CPU "
+        "with 2 cores or more, capped by OMP_NUM_THREADS; 1 for the cpu-pixels camera net; "
         "torch's own setting otherwise)",
     )
     parser.add_argument(
