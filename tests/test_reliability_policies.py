@@ -303,14 +303,17 @@ def test_resume_accepts_the_same_values_and_names_each_that_differs(saved, tmp_p
     base = ["train", "--data", str(saved[1]), "--out", str(out), *TINY_SET, "--no-progress",
             "--no-tensorboard"]  # fmt: skip
     assert main([*base, "--seed", "3", "--steps", "2"]) == 0
-    same = ["--seed", "3", "--preset", "cpu", "--lr", "1e-4", "--val-fraction", "0.2",
-            "--batch-size", "64", "--cameras"]  # fmt: skip
+    from oneact_gym.policies.config import PRESETS
+
+    cpu = PRESETS["cpu"]
+    same = ["--seed", "3", "--preset", "cpu", "--lr", str(cpu["lr"]), "--val-fraction", "0.2",
+            "--batch-size", str(cpu["batch_size"]), "--cameras"]  # fmt: skip
     assert main([*base, *same, "--steps", "3", "--resume"]) == 0
     assert torch.load(out / "checkpoints" / "last.pt", weights_only=True)["seed"] == 3
     capsys.readouterr()
     line = _one_line(capsys, [*base, "--seed", "0", "--lr", "1e-3", "--steps", "4", "--resume"])
     assert "--seed (seed: given 0, checkpoint 3)" in line
-    assert "--lr (lr: given 0.001, checkpoint 0.0001)" in line
+    assert f"--lr (lr: given 0.001, checkpoint {cpu['lr']})" in line
     assert str(out / "checkpoints" / "last.pt") in line
 
 

@@ -82,11 +82,13 @@ def test_a_user_task_is_one_registration():
 
 def test_default_training_steps_scale_per_task():
     from oneact_gym.experiments.run import RunConfig
+    from oneact_gym.policies.config import PRESET_DEFAULT_STEPS
 
+    cpu = PRESET_DEFAULT_STEPS["cpu"]
     assert get_task("fetch_push").default_train_steps(2000) == 4000
     assert get_task("push").default_train_steps(2000) == 2000
-    assert RunConfig(task="fetch_push").steps == 4000
+    assert RunConfig(task="fetch_push").steps == 2 * cpu
     assert RunConfig(task="fetch_push", steps=10).steps == 10
-    assert RunConfig(task="fetch_pick_and_place").steps == 2000
+    assert RunConfig(task="fetch_pick_and_place").steps == cpu
     with pytest.raises(ValueError, match="train_steps_scale must be > 0"):
         dataclasses.replace(get_task("push"), train_steps_scale=0)
