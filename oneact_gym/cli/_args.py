@@ -23,6 +23,7 @@ __all__ = [
     "UserError",
     "act_overrides",
     "add_backend_arguments",
+    "THREADS_HELP",
     "add_workers_argument",
     "default_local_workers",
     "backend_session",
@@ -346,6 +347,12 @@ def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
         "ray://host:10001 a given one (default: start a local Ray instance)",
     )
 
+
+#: ``--threads`` of the commands that train and evaluate (run, bench)
+THREADS_HELP = (
+    "torch CPU threads for training and evaluation (default on CPU: training on 2 where the "
+    "machine has 2 cores, capped by OMP_NUM_THREADS; evaluation on 1)"
+)
 
 #: most augmentation processes a command starts by default (each imports the simulator)
 MAX_DEFAULT_WORKERS = 4

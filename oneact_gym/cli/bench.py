@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 from oneact_gym._outputs import output_lock, refuse_overlap
 from oneact_gym._text import plural
 from oneact_gym.cli._args import (
+    THREADS_HELP,
     UserError,
     add_backend_arguments,
     backend_session,
@@ -143,13 +144,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--device", type=device_name, default=None, help="auto, cpu, cuda, cuda:1 ..."
     )
-    parser.add_argument(
-        "--threads",
-        type=positive_int,
-        default=None,
-        help="torch CPU threads for training and evaluation (default on CPU: training on 2 where "
-        "the machine has 2 cores, evaluation on 1)",
-    )
+    parser.add_argument("--threads", type=positive_int, default=None, help=THREADS_HELP)
     _add_policy_arguments(parser)
     parser.add_argument("--list-variants", action="store_true", help="print the variants and exit")
     _add_set_argument(parser)

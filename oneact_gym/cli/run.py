@@ -6,6 +6,7 @@ import argparse
 
 from oneact_gym._outputs import refuse_overlap
 from oneact_gym.cli._args import (
+    THREADS_HELP,
     act_overrides,
     add_backend_arguments,
     add_wandb_arguments,
@@ -84,10 +85,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--episodes", type=positive_int, default=50, help="evaluation episodes per mode"
     )
     parser.add_argument(
-        "--envs",
-        type=positive_int,
-        default=8,
-        help="evaluation envs stepped in lockstep (8: 1.15x the speed of 4, the same results)",
+        "--envs", type=positive_int, default=8, help="evaluation envs stepped in lockstep"
     )
     parser.add_argument(
         "--eval-seed",
@@ -119,13 +117,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--device", type=device_name, default="auto", help="auto, cpu, cuda, cuda:1 ..."
     )
-    parser.add_argument(
-        "--threads",
-        type=positive_int,
-        default=None,
-        help="torch CPU threads for training and evaluation (default on CPU: training on 2 "
-        "where the machine has 2 cores, evaluation on 1)",
-    )
+    parser.add_argument("--threads", type=positive_int, default=None, help=THREADS_HELP)
     parser.add_argument(
         "--no-progress", action="store_true", help="hide progress bars (stage lines stay)"
     )
