@@ -168,8 +168,9 @@ def _parse_cli(args: tuple[str, ...]) -> str | None:
 
 def shell_problems(code: str) -> tuple[int, list[str]]:
     """``(things checked, problems)`` of a shell block (see ``docs/scripts/code_blocks.py``)."""
-    problems = [p for a in _cli_commands(code) if (p := _parse_cli(a)) is not None]
-    checked = len(_cli_commands(code))
+    commands = _cli_commands(code)
+    problems = [p for a in commands if (p := _parse_cli(a)) is not None]
+    checked = len(commands)
     extras = _extras()
     for words in code_blocks.shell_commands(code):
         for i, w in enumerate(words):

@@ -38,6 +38,7 @@ __all__ = [
     "ensure_dataset",
     "ensure_policy",
     "eval_cache_key",
+    "policy_stage_key",
     "evaluate_cached",
     "evaluate_variants",
     "read_json",
@@ -201,6 +202,24 @@ def ensure_dataset(
 
 
 # ---------------------------------------------------------------------- train
+def policy_stage_key(
+    dataset_key: str,
+    steps: int,
+    preset: str,
+    seed: int,
+    act_overrides: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """What ``model_dir/stage.json`` records of a trained policy (:func:`ensure_policy`): the
+    data, steps, preset and seed, and the ACTConfig overrides only when there are some (so
+    models trained without them keep their key)."""
+    key: dict[str, Any] = {
+        "dataset": dataset_key, "steps": int(steps), "preset": preset, "seed": int(seed)
+    }  # fmt: skip
+    if act_overrides:
+        key["act_overrides"] = dict(act_overrides)
+    return key
+
+
 def ensure_policy(
     dataset: Any,
     model_dir: str | os.PathLike,
@@ -231,9 +250,7 @@ def ensure_policy(
 
     model_dir = Path(model_dir)
     overrides = dict(act_overrides or {})
-    want = {"dataset": dataset_key, "steps": int(steps), "preset": preset, "seed": int(seed)}
-    if overrides:
-        want["act_overrides"] = overrides
+    want = policy_stage_key(dataset_key, steps, preset, seed, overrides)
     stage = read_json(model_dir / "stage.json")
     if stage == want and (model_dir / "policy.json").is_file():
         try:

@@ -163,8 +163,9 @@ class TrainSettings:
     def threads_for(self, policy: TrainablePolicy) -> int | None:
         """The thread count ``torch_threads`` means for ``policy`` (``None``: unchanged)."""
         if self.torch_threads == "auto":
-            if requested_threads() is not None:  # the command's --threads
-                return requested_threads()
+            requested = requested_threads()  # the command's --threads
+            if requested is not None:
+                return requested
             cfg = policy.config
             if policy.device.type != "cpu":
                 return None

@@ -17,7 +17,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from oneact_gym.experiments.stages import ensure_policy, read_json, write_json
+from oneact_gym.experiments.stages import (
+    ensure_policy,
+    policy_stage_key,
+    read_json,
+    write_json,
+)
 
 __all__ = ["EARLY_FRACTION", "early_steps", "ensure_models"]
 
@@ -59,10 +64,8 @@ def ensure_models(
     dataset_key = f"{ds.fingerprint()}:{n_demos}"
     early_dir = model_dir / "early"
     early = early_steps(steps, early_fraction)
-    want_early = {"dataset": dataset_key, "steps": early, "preset": preset, "seed": int(seed)}
     overrides = dict(act_overrides or {})
-    if overrides:  # as ensure_policy keys them
-        want_early["act_overrides"] = overrides
+    want_early = policy_stage_key(dataset_key, early, preset, seed, overrides)
 
     def snapshot(info: dict[str, Any]) -> None:
         if int(info["step"]) == early:

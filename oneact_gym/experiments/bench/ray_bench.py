@@ -25,6 +25,7 @@ from oneact_gym.experiments.bench.grid import BenchConfig, _run_model, task_data
 from oneact_gym.experiments.stages import (
     EvalEnvs,
     eval_cache_key,
+    policy_stage_key,
     read_json,
     settings_hash,
     weights_key,
@@ -55,14 +56,8 @@ def _model_complete(
 ) -> bool:
     """Whether ``out`` holds this model (same data, steps, preset, seed) and all its cells."""
     model_dir = out / "models" / task / tag
-    want = {
-        "dataset": dataset_key,
-        "steps": int(config.steps.get(task, 3000)),
-        "preset": config.preset,
-        "seed": int(seed),
-    }
-    if config.act_overrides:  # as ensure_policy keys them
-        want["act_overrides"] = dict(config.act_overrides)
+    steps = int(config.steps.get(task, 3000))
+    want = policy_stage_key(dataset_key, steps, str(config.preset), seed, config.act_overrides)
     if read_json(model_dir / "stage.json") != want or not (model_dir / "policy.json").is_file():
         return False
     weights = weights_key(model_dir)
