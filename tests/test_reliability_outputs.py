@@ -408,9 +408,14 @@ def test_two_augments_on_one_folder(tmp_path):
     goes on, and stopped later leaves a valid dataset."""
     out = tmp_path / "D"
     base = ["augment", "--task", "push", "--out", str(out), "--no-progress"]
-    first = _popen(*base, "--demos", "40")
+    first = _popen(*base, "--demos", "400")
     _wait_for(out / LOCK_NAME, first)
     second = _cli(*base, "--demos", "6")
+    # stopped only once it has kept an episode (on a busy machine the refusal can come first)
+    deadline = time.monotonic() + 120
+    while not list(out.glob("episode_*.hdf5")):
+        assert first.poll() is None and time.monotonic() < deadline, first.returncode
+        time.sleep(0.05)
     assert first.poll() is None  # still writing
     first.send_signal(signal.SIGTERM)
     _, err = first.communicate(timeout=120)

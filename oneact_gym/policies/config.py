@@ -360,10 +360,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         pretrained_backbone=False,
     ),
 }
-#: the ``cpu`` preset before #29 (batch 64, lr 1e-4, 2000 steps): the Table 1 grid of
-#: docs/results.md was measured with it and ``bench`` keeps it until that grid is measured
-#: again with the new one (``run --set batch_size=64 lr=1e-4 --steps 2000`` is the old main job)
-CPU_PRESET_BEFORE_29: dict[str, Any] = {"batch_size": 64, "lr": 1e-4}
 # camera input on a CPU: the "cpu" transformer over one token per camera, made of 32
 # spatial-softmax keypoints of a 3-layer conv net at 64 px, random shifts in training.
 # docs/act.md has the measurements that chose it (a ResNet18 trunk, even cut after its first

@@ -98,10 +98,12 @@ def table1_tasks() -> tuple[str, ...]:
 
 
 #: Training steps per task a grid trains with each ACT preset when no steps are given (``bench
-#: --steps``). ``cpu``: where 100 state demos reach their plateau (docs/results.md); ``cpu-pixels``:
-#: twice that (100 push demos: 92 % at 6000 steps, 54-64 % at 3000; #13); ``paper``: 20000.
+#: --steps``). ``cpu``: the main job's recipe (#29: batch 128 at lr 3e-4, ``run``'s 750 steps; stack
+#: twice that, as before): half the samples of the grid in docs/results.md section 2 (3000 / 3000 /
+#: 6000 steps at batch 64, lr 1e-4); ``cpu-pixels``: 100 push demos reach 92 % at 6000 steps,
+#: 54-64 % at 3000 (#13); ``paper``: 20000.
 PRESET_BENCH_STEPS: dict[str, dict[str, int]] = {
-    "cpu": {"push": 3000, "pick_and_place": 3000, "stack": 6000},
+    "cpu": {"push": 750, "pick_and_place": 750, "stack": 1500},
     "cpu-pixels": {"push": 6000, "pick_and_place": 6000, "stack": 12000},
     "paper": {"push": 20000, "pick_and_place": 20000, "stack": 20000},
 }
@@ -229,10 +231,6 @@ class BenchConfig:
             # unknown or invalid --set fields fail here, before any work
             make_config(str(self.preset), cameras=() if self.obs == "state" else CAMERA_NAMES,
                         image_size=self.image_size, **self.act_overrides)  # fmt: skip
-        if self.preset == "cpu":  # the grid's published settings until #29 re-measures it
-            from oneact_gym.policies.config import CPU_PRESET_BEFORE_29
-
-            self.act_overrides = {**CPU_PRESET_BEFORE_29, **self.act_overrides}
 
     def variant_table(self) -> dict[str, tuple[str, dict[str, Any]]]:
         """The variants this grid evaluates: name -> (mode, params)."""
