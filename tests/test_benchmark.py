@@ -157,6 +157,8 @@ def test_smoke_bench_end_to_end(smoke_bench):
     assert len(rows) == n_variants
     assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in rows)
     assert all(int(r["n_episodes"]) == 2 for r in rows)
+    assert all(float(r["max_step_m"]) >= float(r["atv"]) >= 0 for r in rows)
+    assert "## Smoothness" in (out / "results.md").read_text()
     assert json.loads((out / "results.json").read_text())["cells"]
     # one model serves all variants
     assert [p.name for p in (out / "models" / "push").iterdir()] == ["d3_s0"]
@@ -321,6 +323,9 @@ def test_execution_suite_end_to_end_resumes(tmp_path):
     assert {r["perturbation"] for r in rows} == {"clean", "displace"}
     assert {r["rule"] for r in rows} == {"none", "async", "bid"}
     assert all(int(r["pairs_vs_none"]) == 2 for r in rows if r["rule"] != "none")
+    # 10-step episodes: plain chunking and async run on their first chunk; bid decides each step
+    assert all(r["jerk_rms"] and r["atv"] and r["max_step_m"] for r in rows)
+    assert {r["rule"] for r in rows if r["switch_jump_m"]} == {"bid"}
     assert (tmp_path / "success_vs_perturbation.png").stat().st_size > 1000
     assert (tmp_path / "models" / "push" / "d3_s0" / "early" / "policy.json").is_file()
     r = subprocess.run(

@@ -151,6 +151,7 @@ def test_tensorboard_tags(tmp_path):
     tags = set(ea.Tags()["scalars"])
     assert {"eval/success_rate", "eval/episode_length", "ensemble/resets"} <= tags
     assert "ensemble/k_position" in tags
+    assert {"smoothness/jerk_rms", "smoothness/atv", "smoothness/max_step_m"} <= tags
     r = EvalResult(1.0, 1, 1, (0.2, 1.0), [True], [10], [0])
     log_to_tensorboard(r, tmp_path, "eval", step=5)
     assert (tmp_path / "eval_2").is_dir()

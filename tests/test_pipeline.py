@@ -88,6 +88,12 @@ def test_report_folder(tiny_run):
     runs = sorted(p.name for p in (out / "runs").iterdir())
     assert "act_1" in runs and "eval_none_1" in runs
     assert (out / "results.csv").read_text().splitlines()[0].startswith("mode,success_rate")
+    import csv
+
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    for r in rows:  # the smoothness of every mode, in SI units
+        assert float(r["max_step_m"]) >= float(r["atv"]) > 0 and float(r["jerk_rms"]) >= 0, r
+    assert "switch jump [mm]" in (out / "results.md").read_text()
     # the model card (Hugging Face format) with the data and every mode's success
     card = (out / "model" / "README.md").read_text()
     assert card.startswith("---\nlibrary_name: oneact-gym\n") and "- push\n---" in card

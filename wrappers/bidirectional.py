@@ -102,6 +102,7 @@ class BidirectionalDecodingWrapper:
                 self._offset = None  # another number of envs: start over
             else:
                 self.reset(np.flatnonzero(starts))
+        decided = None
         if self._offset is None or bool((self._offset >= m).any()):
             strong = np.asarray(self.policy.sample_chunks(obs, cfg.n_samples, self.rng))
             weak = np.asarray(self.weak_policy.sample_chunks(obs, cfg.n_samples, self.rng))
@@ -109,7 +110,8 @@ class BidirectionalDecodingWrapper:
             E, _, H, A = strong.shape
             if self._offset is None:
                 self._setup(E, H, A)
-            for e in np.flatnonzero(self._offset >= m):
+            decided = self._offset >= m
+            for e in np.flatnonzero(decided):
                 prior = None
                 if self._has_prior[e]:
                     prior = self._norm(self._chosen[e, m:])
@@ -123,6 +125,10 @@ class BidirectionalDecodingWrapper:
                 self.n_decisions += 1
         E = self._offset.shape[0]
         actions = self._chosen[np.arange(E), self._offset].astype(np.float32)
+        # the streams that start a newly chosen chunk at this step (chunk switches)
+        self.last_diagnostics = {
+            "new_chunk": np.zeros(E, dtype=bool) if decided is None else decided.copy()
+        }
         self._offset += 1
         return (actions[0] if single else actions), state
 

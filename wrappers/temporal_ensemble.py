@@ -140,7 +140,8 @@ class TemporalEnsembleWrapper:
     ``{"env", "steps", "resets", "mean_k_position", "mean_k"}`` *before* the stream is cleared;
     ``mean_k_position`` is the mean k of the first group. :attr:`episode_stats` gives the same
     numbers for the episodes still running. :attr:`last_diagnostics` holds the ensembler's
-    diagnostics of the last :meth:`predict`.
+    diagnostics of the last :meth:`predict` and ``new_chunk``, ``(n_envs,)`` bools: the streams
+    that took in a new chunk at that step (the chunk switches of the smoothness metrics).
     """
 
     def __init__(
@@ -220,7 +221,8 @@ class TemporalEnsembleWrapper:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
         ens = self._start_episodes(starts)
         chunks = None
-        if ens is None or ens.needs_chunk().any():
+        needs = None if ens is None else ens.needs_chunk()
+        if needs is None or needs.any():
             chunks, single = self._query(obs, single, starts)
             if ens is None:
                 ens = self._build(chunks.shape)
@@ -233,7 +235,9 @@ class TemporalEnsembleWrapper:
         elif single is None:
             single = self._single
         actions = ens.update(chunks).astype(self._dtype, copy=False)
-        self.last_diagnostics = ens.diagnostics
+        if needs is None or chunks is None:
+            needs = np.full(ens.n_envs, chunks is not None)
+        self.last_diagnostics = {**ens.diagnostics, "new_chunk": np.asarray(needs, dtype=bool)}
         return (actions[0] if single else actions), state
 
     def reset(self, env_indices: Sequence[int] | np.ndarray | None = None) -> None:

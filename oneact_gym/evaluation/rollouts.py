@@ -8,7 +8,10 @@ truncates (time limit); it is a success if ``info["is_success"]`` was true at an
 
 If the policy is a :class:`~oneact_gym.wrappers.TemporalEnsembleWrapper` (or anything with a
 ``last_diagnostics`` dict holding ``reset_triggered`` and ``k``), the per-episode number of
-ensembling resets and the mean position k are recorded too.
+ensembling resets and the mean position k are recorded too. Every episode's executed targets
+give its smoothness (:mod:`~oneact_gym.evaluation.smoothness`: RMS jerk, total variation, the
+largest step, and -- where ``last_diagnostics`` holds ``new_chunk``, per env -- the jump at chunk
+switches).
 
 The loop is written by hand rather than on a gymnasium vector env's autoreset, because autoreset
 cannot give each new episode its own seed; a :class:`gymnasium.vector.SyncVectorEnv` is accepted
@@ -30,6 +33,13 @@ import gymnasium as gym
 import numpy as np
 
 from oneact_gym._text import plural
+from oneact_gym.evaluation.smoothness import (
+    SMOOTHNESS_METRICS,
+    control_period_s,
+    episode_smoothness,
+    mean_smoothness,
+    target_positions,
+)
 from oneact_gym.evaluation.statistics import wilson_interval
 
 __all__ = [
@@ -57,6 +67,9 @@ class EvalResult:
             chunking; empty if the policy reports no diagnostics).
         wall_time_s: wall time of the evaluation [s].
         videos: paths of the mp4 files written.
+        episode_smoothness: metric -> per-episode values (``jerk_rms`` [m/s^3], ``atv``
+            [m/step], ``max_step_m`` [m], ``switch_jump_m`` [m]; NaN where undefined;
+            :mod:`~oneact_gym.evaluation.smoothness`); empty in results of earlier releases.
     """
 
     success_rate: float
@@ -70,6 +83,7 @@ class EvalResult:
     mean_k_position: list[float] = field(default_factory=list)
     wall_time_s: float = 0.0
     videos: list[str] = field(default_factory=list)
+    episode_smoothness: dict[str, list[float]] = field(default_factory=dict)
 
     @property
     def mean_episode_length(self) -> float:
@@ -88,6 +102,12 @@ class EvalResult:
         ks = ks[np.isfinite(ks)]
         return float(ks.mean()) if ks.size else math.nan
 
+    @property
+    def smoothness(self) -> dict[str, float]:
+        """Metric -> mean over episodes of the finite per-episode values (NaN where none is;
+        every metric NaN for results of earlier releases)."""
+        return mean_smoothness(self.episode_smoothness)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN becomes ``None``) with the summary properties added."""
         d = asdict(self)
@@ -95,6 +115,7 @@ class EvalResult:
         d["mean_episode_length"] = self.mean_episode_length
         d["mean_resets"] = self.mean_resets
         d["mean_k"] = self.mean_k
+        d["smoothness"] = self.smoothness
         return _nan_to_none(d)
 
     @classmethod
@@ -106,6 +127,10 @@ class EvalResult:
         kw["mean_k_position"] = [
             math.nan if v is None else v for v in kw.get("mean_k_position", [])
         ]
+        kw["episode_smoothness"] = {
+            name: [math.nan if v is None else float(v) for v in values]
+            for name, values in (kw.get("episode_smoothness") or {}).items()
+        }
         return cls(**kw)
 
     def summary(self) -> str:
@@ -118,7 +143,22 @@ class EvalResult:
         )
         if self.resets_per_episode:
             text += f", {self.mean_resets:.2f} resets/episode"
-        return text
+        smooth = self.smoothness_summary()
+        return f"{text}; {smooth}" if smooth else text
+
+    def smoothness_summary(self) -> str:
+        """``jerk_rms .. m/s^3, atv .. mm/step, max_step .. mm, switch_jump .. mm`` (the metrics
+        that are defined; empty for results of earlier releases)."""
+        parts = []
+        for name, value in self.smoothness.items():
+            if not math.isfinite(value):
+                continue
+            if name == "jerk_rms":
+                parts.append(f"jerk_rms {value:.3g} m/s^3")
+            else:
+                unit = "mm/step" if name == "atv" else "mm"
+                parts.append(f"{name.removesuffix('_m')} {1000 * value:.3g} {unit}")
+        return ", ".join(parts)
 
 
 def _nan_to_none(x: Any) -> Any:
@@ -238,7 +278,8 @@ class _VideoWriter:
 
 
 class _Episodes:
-    """Per-episode bookkeeping of one evaluation: success, length, ensembling diagnostics."""
+    """Per-episode bookkeeping of one evaluation: success, length, ensembling diagnostics,
+    the executed targets and chunk switches (for the smoothness)."""
 
     def __init__(self, n_episodes: int, seed: int) -> None:
         self.n_episodes = n_episodes
@@ -249,10 +290,31 @@ class _Episodes:
         self.k_sum = [0.0] * n_episodes
         self.k_cnt = [0] * n_episodes
         self.have_diag = False
+        self.targets: list[list[np.ndarray]] = [[] for _ in range(n_episodes)]
+        self.switches: list[list[bool] | None] = [[] for _ in range(n_episodes)]
+        self.smooth: dict[str, list[float]] = {m: [math.nan] * n_episodes
+                                               for m in SMOOTHNESS_METRICS}  # fmt: skip
 
     def started(self, ep: int, info: Mapping[str, Any]) -> None:
         """Episode ``ep`` was reset; a scene can be solved already at reset."""
         self.successes[ep] = bool(info.get("is_success", False))
+
+    def acted(self, ep: int, action: Any, new_chunk: Any = None) -> None:
+        """Episode ``ep`` executes ``action``; ``new_chunk``: whether the rule took in a new
+        chunk for it (``None``: the executor does not tell)."""
+        self.targets[ep].append(target_positions(action))
+        flags = self.switches[ep]
+        if flags is not None:
+            self.switches[ep] = None if new_chunk is None else [*flags, bool(new_chunk)]
+
+    def finished(self, ep: int, period_s: float | None) -> None:
+        """Episode ``ep`` ended: its smoothness, and its targets dropped."""
+        if self.targets[ep]:
+            flags = self.switches[ep]
+            m = episode_smoothness(np.stack(self.targets[ep]), period_s, flags)
+            for name in SMOOTHNESS_METRICS:
+                self.smooth[name][ep] = m[name]
+        self.targets[ep], self.switches[ep] = [], None
 
     def stepped(
         self, ep: int, info: Mapping[str, Any], reset: Any = None, k: float = math.nan
@@ -283,17 +345,26 @@ class _Episodes:
             mean_k_position=k_means if self.have_diag else [],
             wall_time_s=wall_time_s,
             videos=videos,
+            episode_smoothness={name: [float(v) for v in values]
+                                for name, values in self.smooth.items()},  # fmt: skip
         )
 
 
-def _diagnostics(policy: Any, n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Per-env ``(reset_triggered, position k)`` of the policy's last ``predict``, or Nones."""
+def _diagnostics(
+    policy: Any, n: int
+) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """Per-env ``(reset_triggered, position k, new_chunk)`` of the policy's last ``predict``,
+    each ``None`` where it does not tell."""
     diag = getattr(policy, "last_diagnostics", None)
-    if not (isinstance(diag, Mapping) and "reset_triggered" in diag):
-        return None, None
+    if not isinstance(diag, Mapping):
+        return None, None, None
+    new = diag.get("new_chunk")
+    new = None if new is None else np.asarray(new, dtype=bool).reshape(-1)
+    if "reset_triggered" not in diag:
+        return None, None, new
     trig = np.asarray(diag["reset_triggered"]).reshape(-1)
     kpos = np.asarray(diag.get("k", np.full((n, 1), np.nan)), dtype=float)
-    return trig, kpos.reshape(kpos.shape[0], -1)[:, 0]
+    return trig, kpos.reshape(kpos.shape[0], -1)[:, 0], new
 
 
 class _Slots:
@@ -323,6 +394,7 @@ class _Slots:
         self.starts = np.zeros(n, dtype=bool)
         self.writers: list[_VideoWriter | None] = [None] * n
         self.videos: list[str] = []
+        self.periods = [control_period_s(e) for e in self.envs]
         self.next_episode = 0
         self.done = 0
 
@@ -343,11 +415,15 @@ class _Slots:
             self.writers[i].add(self.envs[i])
             self.videos.append(str(path))
 
-    def step(self, i: int, action: Any, reset: Any, k: float, max_steps: int | None) -> None:
+    def step(
+        self, i: int, action: Any, reset: Any, k: float, max_steps: int | None,
+        new_chunk: Any = None,
+    ) -> None:  # fmt: skip
         """Step env ``i`` (if it runs an episode); on the episode's end start the next one."""
         ep = self.episode_of[i]
         if ep < 0:
             return
+        self.book.acted(ep, action, new_chunk)
         o, _, terminated, truncated, info = self.envs[i].step(action)
         self.obs[i] = o
         length = self.book.stepped(ep, info, reset, k)
@@ -358,6 +434,7 @@ class _Slots:
             self.start(i)
 
     def _finish(self, i: int) -> None:
+        self.book.finished(self.episode_of[i], self.periods[i])
         if self.writers[i] is not None:
             self.writers[i].close()
             self.writers[i] = None
@@ -387,14 +464,15 @@ def _run_episodes(policy: Any, slots: _Slots, deterministic: bool, max_steps: in
         )
         slots.starts[:] = False
         actions = np.asarray(actions)
-        trig, kpos = _diagnostics(policy, n)
+        trig, kpos, new = _diagnostics(policy, n)
         if trig is not None:
             slots.book.have_diag = True
         for i in range(n):
+            flag = None if new is None else new[i]
             if trig is None:
-                slots.step(i, actions[i], None, math.nan, max_steps)
+                slots.step(i, actions[i], None, math.nan, max_steps, flag)
             else:
-                slots.step(i, actions[i], trig[i], kpos[i], max_steps)
+                slots.step(i, actions[i], trig[i], kpos[i], max_steps, flag)
 
 
 def _check_policy(policy: Any) -> None:
@@ -494,8 +572,9 @@ def log_to_tensorboard(
     tb_log_name: str = "eval",
     step: int = 0,
 ) -> None:
-    """Write ``eval/success_rate``, ``eval/episode_length``, ``ensemble/k_position`` and
-    ``ensemble/resets`` (mean per episode) at ``step``.
+    """Write ``eval/success_rate``, ``eval/episode_length``, ``ensemble/k_position``,
+    ``ensemble/resets`` (mean per episode) and ``smoothness/<metric>`` (the means of
+    :attr:`EvalResult.smoothness`, SI units) at ``step``.
 
     ``tensorboard_log`` is a TensorBoard root folder (the run goes to
     ``<root>/<tb_log_name>_<n>``) or an open ``SummaryWriter`` (used as is, not closed).
@@ -514,6 +593,9 @@ def log_to_tensorboard(
             writer.add_scalar("ensemble/resets", result.mean_resets, step)
         if math.isfinite(result.mean_k):
             writer.add_scalar("ensemble/k_position", result.mean_k, step)
+        for name, value in result.smoothness.items():
+            if math.isfinite(value):
+                writer.add_scalar(f"smoothness/{name}", value, step)
         if result.videos:  # the first rollout of this evaluation, as a video
             from oneact_gym.policies.tracking import add_video_file
 

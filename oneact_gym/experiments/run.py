@@ -34,6 +34,12 @@ from typing import Any
 from oneact_gym._io import atomic_write_text
 from oneact_gym._outputs import writes_output
 from oneact_gym._text import plural
+from oneact_gym.evaluation.smoothness import (
+    SMOOTHNESS_MD_HEADER,
+    SMOOTHNESS_METRICS,
+    smoothness_csv,
+    smoothness_markdown,
+)
 from oneact_gym.execution.registry import check_modes, get_mode, parse_modes, registered_modes
 from oneact_gym.experiments.stages import (
     EvalEnvs,
@@ -245,15 +251,16 @@ def _mode_table(results: Mapping[str, Any]) -> tuple[str, str]:
         "mean_length",
         "resets_per_episode",
         "mean_k_position",
+        *SMOOTHNESS_METRICS,
     ]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
-    md = [
-        "| mode | success [%] | 95 % interval | episodes | mean length | resets/ep | mean k_pos |",
-        "|---|---|---|---|---|---|---|",
-    ]
+    cols = ["mode", "success [%]", "95 % interval", "episodes", "mean length", "resets/ep",
+            "mean k_pos", *SMOOTHNESS_MD_HEADER]  # fmt: skip
+    md = ["| " + " | ".join(cols) + " |", "|---" * len(cols) + "|"]
     for m, r in results.items():
+        smooth = r.smoothness
         w.writerow(
             [
                 m,
@@ -264,13 +271,14 @@ def _mode_table(results: Mapping[str, Any]) -> tuple[str, str]:
                 f"{r.mean_episode_length:.1f}",
                 f"{r.mean_resets:.3f}",
                 f"{r.mean_k:.4g}",
+                *smoothness_csv(smooth).values(),
             ]
         )
         k = f"{r.mean_k:.3g}" if math.isfinite(r.mean_k) else "-"  # plain chunking has no k
         md.append(
             f"| {m} | {100 * r.success_rate:.1f} | [{100 * r.ci95[0]:.1f}, "
             f"{100 * r.ci95[1]:.1f}] | {r.n_episodes} | {r.mean_episode_length:.1f} | "
-            f"{r.mean_resets:.2f} | {k} |"
+            f"{r.mean_resets:.2f} | {k} | " + " | ".join(smoothness_markdown(smooth)) + " |"
         )
     return buf.getvalue(), "\n".join(md) + "\n"
 
@@ -425,6 +433,7 @@ def _report(
                 "mean_episode_length": r.mean_episode_length,
                 "mean_resets": _finite_or_none(r.mean_resets),
                 "mean_k": _finite_or_none(r.mean_k),
+                "smoothness": {k: _finite_or_none(v) for k, v in r.smoothness.items()},
             }
             for m, r in results.items()
         },
@@ -469,7 +478,7 @@ def run_pipeline(config: RunConfig) -> dict[str, Any]:
     """Run (or resume) every stage of the main job; returns the ``results.json`` dict.
 
     ``results.json``: ``{"task", "n_demos", "modes": {mode: {"success_rate", "n_episodes",
-    "ci95", "mean_episode_length", "mean_resets", "mean_k"}}, "wall_time_s", "time_s",
+    "ci95", "mean_episode_length", "mean_resets", "mean_k", "smoothness"}}, "wall_time_s", "time_s",
     "stages", "config"}``; ``wall_time_s`` is this call's wall time [s] (the end-to-end time on
     a fresh folder), ``time_s`` this call's time per stage [s] (``augment``, ``train``,
     ``evaluate``, ``report``; printed by :func:`time_breakdown`) and ``stages`` the time of each

@@ -10,12 +10,19 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
 import numpy as np
+
+from oneact_gym.evaluation.smoothness import (
+    SMOOTHNESS_METRICS,
+    mean_smoothness,
+    smoothness_csv,
+    smoothness_markdown,
+)
 
 __all__ = [
     "CellResult",
@@ -67,6 +74,9 @@ class CellResult:
         mean_resets: ensembling resets per episode (NaN without diagnostics).
         mean_k: mean position k (NaN where undefined).
         paper: the paper's number [%] or ``None``.
+        smoothness: metric -> mean over the pooled episodes of its finite per-episode values
+            (``jerk_rms`` [m/s^3], ``atv`` [m/step], ``max_step_m`` [m], ``switch_jump_m`` [m];
+            :mod:`~oneact_gym.evaluation.smoothness`; NaN for results of earlier releases).
         outcomes: ``(training seed, scene seed) -> success`` of every pooled episode, so two
             cells of the same models and scenes can be compared pair by pair
             (:func:`compare_paired`).
@@ -85,6 +95,7 @@ class CellResult:
     mean_k: float
     paper: float | None
     outcomes: dict[tuple[int, int], bool] = field(default_factory=dict, repr=False)
+    smoothness: dict[str, float] = field(default_factory=dict)
 
     def to_row(self) -> dict[str, Any]:
         """A flat CSV row (rates in [0, 1], the paper's number in percent)."""
@@ -105,6 +116,7 @@ class CellResult:
             else f"{100 * self.success_rate - self.paper:+.1f}",
             "mean_resets": "" if math.isnan(self.mean_resets) else f"{self.mean_resets:.3f}",
             "mean_k_position": "" if math.isnan(self.mean_k) else f"{self.mean_k:.4g}",
+            **smoothness_csv(self.smoothness),
         }
 
 
@@ -124,6 +136,8 @@ def aggregate(
     n = sum(r.n_episodes for r in per_seed.values())
     resets = [x for r in per_seed.values() for x in r.resets_per_episode]
     ks = [r.mean_k for r in per_seed.values() if not math.isnan(r.mean_k)]
+    pooled = {name: [v for r in per_seed.values() for v in r.episode_smoothness.get(name, ())]
+              for name in SMOOTHNESS_METRICS}  # fmt: skip
     return CellResult(
         task=task,
         n_demos=n_demos,
@@ -137,6 +151,7 @@ def aggregate(
         mean_resets=float(np.mean(resets)) if resets else math.nan,
         mean_k=float(np.mean(ks)) if ks else math.nan,
         paper=paper,
+        smoothness=mean_smoothness(pooled),
         outcomes={
             (int(s), int(scene)): bool(ok)
             for s, r in per_seed.items()
@@ -168,3 +183,22 @@ def compare(a: CellResult, b: CellResult) -> str:
     if a.ci95[1] < b.ci95[0]:
         return "no"
     return "within noise"
+
+
+def smoothness_lines(
+    cells: Mapping[tuple[str, str], CellResult], rows: Sequence[str], columns: Sequence[str]
+) -> list[str]:
+    """A Markdown table of smoothness: ``cells[(row, column)]``, each cell ``jerk_rms [m/s^3] /
+    switch jump [mm]`` (``-`` where undefined, empty where the cell is missing)."""
+    lines = ["| | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]
+    for r in rows:
+        out = []
+        for c in columns:
+            cell = cells.get((r, c))
+            if cell is None:
+                out.append("")
+                continue
+            jerk, _, _, jump = smoothness_markdown(cell.smoothness)
+            out.append(f"{jerk} / {jump}")
+        lines.append(f"| {r} | " + " | ".join(out) + " |")
+    return lines

@@ -26,7 +26,13 @@ from typing import Any
 
 from oneact_gym._io import atomic_write_text
 from oneact_gym._outputs import writes_output
-from oneact_gym.experiments.bench.cells import CellResult, aggregate, compare_paired
+from oneact_gym.evaluation.smoothness import smoothness_csv
+from oneact_gym.experiments.bench.cells import (
+    CellResult,
+    aggregate,
+    compare_paired,
+    smoothness_lines,
+)
 from oneact_gym.experiments.bench.execution_models import ensure_models
 from oneact_gym.experiments.bench.grid import BenchConfig
 from oneact_gym.experiments.stages import (
@@ -272,6 +278,7 @@ def rows(cells: _Cells) -> list[dict[str, Any]]:
             "std_over_seeds": f"{c.std_over_seeds:.4f}", "pairs_vs_none": n,
             "only_rule": only_a, "only_none": only_b, "p_vs_none": f"{p:.4g}",
             "verdict_vs_none": "" if rule == "none" else _verdict(only_a, only_b, p),
+            **smoothness_csv(c.smoothness),
         })  # fmt: skip
     return out
 
@@ -312,6 +319,11 @@ def markdown_report(cells: _Cells, suite: ExecutionSuite, wall_time_s: float) ->
                            f"{100 * c.ci95[1]:.0f}]{mark}")  # fmt: skip
             lines.append(f"| {rule} | " + " | ".join(row) + " |")
         lines += ["", *_winners(cells, by_row, task, d, conds, suite.rules), ""]
+        smooth = {(k[4], condition_name(k[2], k[3])): c for k, c in cells.items()
+                  if k[:2] == (task, d)}  # fmt: skip
+        lines += ["Smoothness: RMS jerk [m/s^3] / mean jump at chunk switches [mm] of the "
+                  "executed targets (docs/ensembling.md).", "",
+                  *smoothness_lines(smooth, suite.rules, names), ""]  # fmt: skip
     lines += ["## Every rule against `none`", "", *scoreboard(list(by_row.values())), ""]
     return "\n".join(lines)
 

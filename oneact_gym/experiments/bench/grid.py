@@ -40,6 +40,7 @@ from oneact_gym.experiments.bench.cells import (
     compare_paired,
     load_paper_table,
     paper_value,
+    smoothness_lines,
 )
 from oneact_gym.experiments.stages import (
     EvalEnvs,
@@ -541,6 +542,11 @@ def markdown_report(cells: Sequence[CellResult], config: BenchConfig, wall_time_
     if verdicts:
         lines += ["## Does reset+adaptive (beta 1) beat fixed k?", "", *verdicts, ""]
     lines += _paired_table(by, demos)
+    cols = {f"{c.task} {c.n_demos}": None for c in cells}
+    lines += ["## Smoothness", "", "Cell: RMS jerk [m/s^3] / mean jump at chunk switches [mm] of "
+              "the executed targets, over the pooled episodes (docs/ensembling.md).", "",
+              *smoothness_lines({(c.variant, f"{c.task} {c.n_demos}"): c for c in cells},
+                                variants, list(cols)), ""]  # fmt: skip
     return "\n".join(lines)
 
 
