@@ -252,7 +252,8 @@ def test_execution_suite_names_match_the_cli_and_the_issue():
     assert RULES == ("none", "chunk_m", "fixed", "adaptive", "adaptive+reset", "cogact",
                      "async", "bid", "consensus")  # fmt: skip (the issue's eight, then ours)
     assert ("clean", *PERTURBATION_SIZES) == PERTURBATION_CHOICES
-    assert all(len(s) == 2 for s in PERTURBATION_SIZES.values())
+    assert all(len(s) == 2 for p, s in PERTURBATION_SIZES.items() if p != "wallclock")
+    assert PERTURBATION_SIZES["wallclock"] == (1, 2, 5, 10)  # issue #28's d
     assert set(rule_table()) == set(RULES)
 
 

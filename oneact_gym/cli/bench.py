@@ -38,7 +38,7 @@ BUDGET_CHOICES = ("smoke", "cpu", "paper")
 #: ``table1``: the paper's grid; ``execution``: execution rules x perturbations
 #: (oneact_gym.experiments.bench.execution_suite), on the same models
 SUITE_CHOICES = ("table1", "execution")
-PERTURBATION_CHOICES = ("clean", "displace", "obs_noise", "action_noise", "latency")
+PERTURBATION_CHOICES = ("clean", "displace", "obs_noise", "action_noise", "latency", "wallclock")
 
 # option -> BenchConfig field, for the options that override the budget's value as given
 _FIELDS = {
@@ -84,7 +84,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--perturbations",
         type=comma_list(str, choices=lambda: PERTURBATION_CHOICES),
         default=None,
-        help="--suite execution: clean and perturbations, each at two sizes (default: all)",
+        help="--suite execution: clean and perturbations, each at two sizes; wallclock: "
+        "inference taking 1, 2, 5, 10 ticks (default: all)",
     )
     parser.add_argument(
         "--obs",

@@ -73,8 +73,14 @@ PERTURBATION_SIZES: dict[str, tuple[float, ...]] = {
     "obs_noise": (0.005, 0.02),  # metres, std on state and scene
     "action_noise": (0.01, 0.03),  # metres, std on the commanded x, y, z
     "latency": (2, 5),  # control steps (80 and 200 ms at 25 Hz)
+    "wallclock": (1, 2, 5, 10),  # control ticks one inference takes (40-400 ms at 25 Hz)
 }
-"""Two sizes per perturbation: a small one and one that hurts."""
+"""Two sizes per perturbation of the world: a small one and one that hurts; ``wallclock``
+(inference that takes d ticks while the arm moves, :mod:`oneact_gym.execution.wallclock`) at
+the four delays of issue #28."""
+
+CLOCK_CONDITIONS: frozenset[str] = frozenset({"wallclock"})
+"""Conditions that change how a rule runs rather than the env (no wrapper of the env)."""
 
 
 BID_STEPS: int = 5
@@ -207,6 +213,7 @@ def _run_condition(
 ) -> dict[str, Any]:
     """Every rule on one condition: the same scenes, the same perturbation of each."""
     from oneact_gym.evaluation.rollouts import evaluate_success
+    from oneact_gym.execution.wallclock import runs_on_wall_clock, wall_clock_executor
     from oneact_gym.wrappers.perturbations import make_perturbation
 
     cfg = suite.bench
@@ -225,12 +232,19 @@ def _run_condition(
                                   episodes=cfg.episodes, eval_seed=cfg.eval_seed,
                                   env_kwargs=env_key, max_steps=cfg.max_steps)  # fmt: skip
 
+        if pert in CLOCK_CONDITIONS and not runs_on_wall_clock(rule):
+            continue  # bid: two sampled policies per decision, no wall-clock variant
+
         def evaluate(rule: str = rule, mode: str = mode, params: dict = params) -> Any:
-            wrapped = [make_perturbation(e, pert, size, seed=suite.perturbation_seed)
-                       for e in envs.get()]  # fmt: skip
+            if pert in CLOCK_CONDITIONS:
+                wrapped, executor = list(envs.get()), wall_clock_executor(
+                    mode, policy, int(size), **params)  # fmt: skip
+            else:
+                wrapped = [make_perturbation(e, pert, size, seed=suite.perturbation_seed)
+                           for e in envs.get()]  # fmt: skip
+                executor = _executor(rule, mode, params, policy, weak, suite.perturbation_seed)
             return evaluate_success(
-                _executor(rule, mode, params, policy, weak, suite.perturbation_seed),
-                wrapped, cfg.episodes, seed=cfg.eval_seed, max_steps=cfg.max_steps,
+                executor, wrapped, cfg.episodes, seed=cfg.eval_seed, max_steps=cfg.max_steps,
                 progress_bar=progress_bar, desc=f"{cond} {rule}",
             )  # fmt: skip
 
@@ -396,7 +410,8 @@ def plot_success_vs_perturbation(cells: _Cells, suite: ExecutionSuite, path: Pat
             ax.set_title(f"{task} {d} demos: {pert}", fontsize=9)
             ax.set_ylim(-2, 102)
             ax.grid(alpha=0.3)
-            ax.set_xlabel("steps" if pert == "latency" else "size [m]")
+            ax.set_xlabel({"latency": "steps", "wallclock": "ticks per inference"}.get(
+                pert, "size [m]"))
     axes[0][0].set_ylabel("success rate [%]")
     axes[0][-1].legend(fontsize=7, loc="lower left")
     fig.tight_layout()
