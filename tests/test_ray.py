@@ -106,6 +106,33 @@ def test_bench_ray_equals_local(tmp_path, ray_address, local_bench):
     assert any(r["mean_resets"] not in ("", "0.000") for r in _rows(out / "results.csv"))
 
 
+SUITE = [
+    "--suite", "execution", "--tasks", "push", "--demos", "3", "--seeds", "0", "--episodes",
+    "2", "--steps", "10", "--envs", "2", "--max-steps", "30", "--no-progress",
+    "--rules", "none,async", "--perturbations", "clean,wallclock",
+]  # fmt: skip
+
+
+@needs_ray
+def test_execution_suite_on_ray_equals_local(tmp_path, ray_address, capsys):
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    assert main(["bench", *SUITE, "--out", str(local), "--quiet"]) == 0
+    assert main(["bench", *SUITE, "--out", str(remote), "--backend", "ray"]) == 0
+    said = capsys.readouterr().out
+    assert "[execution] ray: 1 model task(s) submitted" in said
+    # every cell came from the Ray task: the driver's own pass found each one cached
+    cells = [ln for ln in said.splitlines() if ln.startswith("[execution] push d3_s0 ")]
+    assert len(cells) == 2 + 2 * 4 and all(ln.endswith("(cached)") for ln in cells), cells
+    csv_local = (local / "execution_results.csv").read_text()
+    assert (remote / "execution_results.csv").read_text() == csv_local
+    assert {r["perturbation"] for r in _rows(local / "execution_results.csv")} == {
+        "clean", "wallclock"}  # fmt: skip
+    for tag in ("models/push/d3_s0", "models/push/d3_s0/early"):
+        sha = [json.loads((o / tag / "policy.json").read_text())["weights_sha256"]
+               for o in (local, remote)]  # fmt: skip
+        assert sha[0] == sha[1], tag
+
+
 @needs_ray
 def test_evaluation_sharded_over_ray_equals_local(tmp_path, ray_address, local_bench):
     from oneact_gym.experiments.bench.grid import BUDGETS

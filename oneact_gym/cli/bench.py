@@ -262,13 +262,14 @@ def _run_locked(args: argparse.Namespace, cfg: BenchConfig, out: Path) -> int:
     if args.no_grid:
         return _run_policies(args, cfg, out, None)
     with backend_session(args) as ray_backend:
+        if ray_backend is not None:
+            # Ray replay actors augment; the dataset is the same for any number of them
+            cfg = replace(cfg, workers=max(cfg.workers, ray_backend.cpus()))
         if args.suite == "execution":
-            return _run_execution(args, cfg, out)
+            return _run_execution(args, cfg, out, ray=ray_backend is not None)
         if ray_backend is not None:
             from oneact_gym.experiments.bench.ray_bench import fill_grid
 
-            # Ray replay actors augment; the dataset is the same for any number of them
-            cfg = replace(cfg, workers=max(cfg.workers, ray_backend.cpus()))
             fill_grid(
                 cfg,
                 out,
@@ -337,8 +338,9 @@ def _run_policies(
     return 0
 
 
-def _run_execution(args: argparse.Namespace, cfg: object, out: object) -> int:
-    """``--suite execution``: the rules x perturbations grid on the budget's models."""
+def _run_execution(args: argparse.Namespace, cfg: object, out: object, ray: bool) -> int:
+    """``--suite execution``: the rules x perturbations grid on the budget's models; with
+    ``ray``, each model and its cells as a Ray task first (the reports are the local code's)."""
     from pathlib import Path
 
     from oneact_gym.experiments.bench.execution_suite import ExecutionSuite, run_execution_suite
@@ -349,6 +351,11 @@ def _run_execution(args: argparse.Namespace, cfg: object, out: object) -> int:
     if args.perturbations is not None:
         kw["perturbations"] = tuple(args.perturbations)
     suite = ExecutionSuite(bench=cfg, **kw)  # type: ignore[arg-type]
+    if ray:
+        from oneact_gym.experiments.bench.ray_suite import fill_suite
+
+        quiet = (lambda msg: None) if args.quiet else lambda msg: print(msg, flush=True)
+        fill_suite(suite, out, progress_bar=not (args.no_progress or args.quiet), say=quiet)
     result = run_execution_suite(
         suite, out, progress_bar=not (args.no_progress or args.quiet), verbose=not args.quiet
     )

@@ -48,10 +48,12 @@ __all__ = [
     "PERTURBATION_SIZES",
     "RULES",
     "ExecutionSuite",
+    "cell_plan",
     "condition_name",
     "rule_table",
     "suite_rules",
     "run_execution_suite",
+    "run_model_cells",
     "scoreboard",
 ]
 
@@ -175,28 +177,76 @@ def _run_task(
     suite: ExecutionSuite, out: Path, task: str, say: Callable[[str], None], progress_bar: bool
 ) -> _Grid:
     cfg = suite.bench
-    data_dir = out / "data" / task
-    ensure_dataset(task, data_dir, max(cfg.demos), obs=cfg.obs, image_size=cfg.image_size,
-                   workers=cfg.workers, progress_bar=progress_bar)  # fmt: skip
+    ensure_dataset(task, out / "data" / task, max(cfg.demos), obs=cfg.obs,
+                   image_size=cfg.image_size, workers=cfg.workers,
+                   progress_bar=progress_bar)  # fmt: skip
     grid: _Grid = {}
     with EvalEnvs(task, min(cfg.n_envs, cfg.episodes), cfg.env_kwargs()) as envs:
         for n_demos in cfg.demos:
             for seed in cfg.seeds:
-                model_dir = out / "models" / task / f"d{n_demos}_s{seed}"
-                policy, weak = ensure_models(
-                    task, data_dir, model_dir, n_demos, int(cfg.steps.get(task, 3000)),
-                    preset=cfg.preset, seed=seed, obs=cfg.obs, device=cfg.device,
-                    tensorboard_log=out / "runs", progress_bar=progress_bar, say=say,
-                    act_overrides=cfg.act_overrides,
-                )  # fmt: skip
-                keys = (weights_key(model_dir), weights_key(model_dir / "early"))
-                cell_dir = out / "execution" / task / f"d{n_demos}_s{seed}"
-                for pert, size in suite.conditions():
-                    for rule, res in _run_condition(
-                        suite, policy, weak, keys, envs, cell_dir, pert, size, say, progress_bar
-                    ).items():
-                        grid.setdefault((task, n_demos, pert, size, rule), {})[seed] = res
+                cells = run_model_cells(suite, out, task, n_demos, seed, envs, say, progress_bar)
+                for (pert, size, rule), res in cells.items():
+                    grid.setdefault((task, n_demos, pert, size, rule), {})[seed] = res
     return grid
+
+
+def run_model_cells(
+    suite: ExecutionSuite,
+    out: Path,
+    task: str,
+    n_demos: int,
+    seed: int,
+    envs: EvalEnvs,
+    say: Callable[[str], None],
+    progress_bar: bool,
+) -> dict[tuple[str, float, str], Any]:
+    """One (task, demos, seed) model of the suite (trained or loaded from ``out/models``) and
+    every cell of it: ``(perturbation, size, rule) -> EvalResult``. The local suite and each Ray
+    task of :mod:`~oneact_gym.experiments.bench.ray_suite` run this."""
+    cfg = suite.bench
+    model_dir = out / "models" / task / f"d{n_demos}_s{seed}"
+    policy, weak = ensure_models(
+        task, out / "data" / task, model_dir, n_demos, int(cfg.steps.get(task, 3000)),
+        preset=cfg.preset, seed=seed, obs=cfg.obs, device=cfg.device,
+        tensorboard_log=out / "runs", progress_bar=progress_bar, say=say,
+        act_overrides=cfg.act_overrides,
+    )  # fmt: skip
+    keys = (weights_key(model_dir), weights_key(model_dir / "early"))
+    cell_dir = out / "execution" / task / f"d{n_demos}_s{seed}"
+    results = {}
+    for pert, size in suite.conditions():
+        for rule, res in _run_condition(
+            suite, policy, weak, keys, envs, cell_dir, pert, size, say, progress_bar
+        ).items():
+            results[(pert, size, rule)] = res
+    return results
+
+
+def cell_plan(
+    suite: ExecutionSuite, keys: tuple[str, str], pert: str, size: float
+) -> list[tuple[str, str, dict[str, Any], str, dict[str, Any]]]:
+    """The cells of one condition of a model whose weights have ``keys`` (the model's and its
+    early snapshot's :func:`~oneact_gym.experiments.stages.weights_key`): ``(rule, mode,
+    params, cache file relative to the model's cell folder, cache settings)``; a rule with no
+    variant for the condition (``bid`` on the wall clock) is left out."""
+    from oneact_gym.execution.registry import get_mode
+    from oneact_gym.execution.wallclock import runs_on_wall_clock
+
+    cfg = suite.bench
+    env_key = {**cfg.env_kwargs(), "perturbation": pert, "size": size,
+               "perturbation_seed": suite.perturbation_seed}  # fmt: skip
+    plan = []
+    for rule, (mode, params) in rule_table(suite.rules).items():
+        if pert in CLOCK_CONDITIONS and not runs_on_wall_clock(rule):
+            continue  # bid: two sampled policies per decision, no wall-clock variant
+        weak_key = get_mode(rule).needs_weak_policy
+        key_params = {**params, "weak_weights": keys[1]} if weak_key else params
+        settings = eval_cache_key(weights=keys[0], mode=mode, params=key_params,
+                                  episodes=cfg.episodes, eval_seed=cfg.eval_seed,
+                                  env_kwargs=env_key, max_steps=cfg.max_steps)  # fmt: skip
+        rel = f"{condition_name(pert, size)}/{rule.replace('+', '_')}.json"
+        plan.append((rule, mode, params, rel, settings))
+    return plan
 
 
 def _run_condition(
@@ -213,27 +263,13 @@ def _run_condition(
 ) -> dict[str, Any]:
     """Every rule on one condition: the same scenes, the same perturbation of each."""
     from oneact_gym.evaluation.rollouts import evaluate_success
-    from oneact_gym.execution.wallclock import runs_on_wall_clock, wall_clock_executor
+    from oneact_gym.execution.wallclock import wall_clock_executor
     from oneact_gym.wrappers.perturbations import make_perturbation
 
     cfg = suite.bench
     cond = condition_name(pert, size)
-    env_key = {**cfg.env_kwargs(), "perturbation": pert, "size": size,
-               "perturbation_seed": suite.perturbation_seed}  # fmt: skip
-    from oneact_gym.execution.registry import get_mode
-
-    table = rule_table(suite.rules)
     results: dict[str, Any] = {}
-    for rule in suite.rules:
-        mode, params = table[rule]
-        weak_key = get_mode(rule).needs_weak_policy
-        key_params = {**params, "weak_weights": keys[1]} if weak_key else params
-        settings = eval_cache_key(weights=keys[0], mode=mode, params=key_params,
-                                  episodes=cfg.episodes, eval_seed=cfg.eval_seed,
-                                  env_kwargs=env_key, max_steps=cfg.max_steps)  # fmt: skip
-
-        if pert in CLOCK_CONDITIONS and not runs_on_wall_clock(rule):
-            continue  # bid: two sampled policies per decision, no wall-clock variant
+    for rule, mode, params, rel, settings in cell_plan(suite, keys, pert, size):
 
         def evaluate(rule: str = rule, mode: str = mode, params: dict = params) -> Any:
             if pert in CLOCK_CONDITIONS:
@@ -248,8 +284,7 @@ def _run_condition(
                 progress_bar=progress_bar, desc=f"{cond} {rule}",
             )  # fmt: skip
 
-        stem = rule.replace("+", "_")
-        res, cached = evaluate_cached(cell_dir / cond / f"{stem}.json", settings, evaluate)
+        res, cached = evaluate_cached(cell_dir / rel, settings, evaluate)
         took = " (cached)" if cached else f" ({res.wall_time_s:.0f} s)"
         say(f"[execution] {cell_dir.parent.name} {cell_dir.name} {cond:>16} {rule:>15}: "
             f"{res.summary()}{took}")  # fmt: skip

@@ -32,7 +32,8 @@ from oneact_gym.experiments.stages import (
 )
 from oneact_gym.parallel.backend import import_ray
 
-__all__ = ["fill_grid", "model_resources", "pending_models"]
+__all__ = ["collect_model_tasks", "fill_grid", "model_resources", "model_threads",
+           "pending_models", "returned_files"]
 
 #: folders of a model's training run not sent back: the checkpoints only resume an unfinished
 #: training, and a model that comes back is finished
@@ -97,6 +98,30 @@ def pending_models(config: BenchConfig, out: Path, task: str) -> list[tuple[int,
     return todo
 
 
+def model_threads(config: BenchConfig) -> int | None:
+    """The training threads a model task gets: the count a local bench trains with, given
+    explicitly (Ray sets ``OMP_NUM_THREADS`` in its workers, which would cap the default there
+    and change the weights); ``None`` where the local default is not a CPU count."""
+    from oneact_gym.policies.devices import default_train_threads, requested_threads
+
+    threads = requested_threads()
+    if threads is None and config.obs == "state" and not config.device.startswith("cuda"):
+        threads = default_train_threads()
+    return threads
+
+
+def returned_files(out: Path) -> dict[str, bytes]:
+    """The files of a scratch folder a model task sends back: all but the dataset and the
+    training checkpoints."""
+    files = {}
+    for rel, blob in _folder_files(out).items():
+        parts = rel.split("/")
+        if parts[0] == "data" or any(p in _NOT_RETURNED for p in parts):
+            continue
+        files[rel] = blob
+    return files
+
+
 def _folder_files(root: Path) -> dict[str, bytes]:
     """Every file under ``root`` -> its bytes, keyed by the path relative to ``root``."""
     return {
@@ -131,13 +156,7 @@ def _model_task(
             _run_model(
                 config, out, task, n_demos, seed, config.variant_table(), envs, _quiet, False
             )
-        files = {}
-        for rel, blob in _folder_files(out).items():
-            parts = rel.split("/")
-            if parts[0] == "data" or any(p in _NOT_RETURNED for p in parts):
-                continue
-            files[rel] = blob
-        return files
+        return returned_files(out)
 
 
 def _write_bytes(path: Path, blob: bytes) -> None:
@@ -161,15 +180,9 @@ def fill_grid(
     Raises:
         ImportError: Ray is not installed (one line with the install hint).
     """
-    from oneact_gym.policies.devices import default_train_threads, requested_threads
-
     ray = import_ray()
     out = Path(out)
-    # the count a local bench trains with, given explicitly: Ray sets OMP_NUM_THREADS in its
-    # workers, which would cap the default there and change the weights
-    threads = requested_threads()
-    if threads is None and config.obs == "state" and not config.device.startswith("cuda"):
-        threads = default_train_threads()
+    threads = model_threads(config)
     remote = ray.remote(_model_task).options(**model_resources(config, threads), max_retries=0)
     refs: dict[Any, tuple[str, int, int]] = {}
     for task in config.tasks:
@@ -182,11 +195,26 @@ def fill_grid(
             ref = remote.remote(config, task, n_demos, seed, data_ref, threads)
             refs[ref] = (task, n_demos, seed)
     say(f"[bench] ray: {len(refs)} model task(s) submitted")
+    done = collect_model_tasks(ray, refs, out, say, progress_bar, "bench models (ray)")
+    return {"submitted": len(refs), "done": done}
+
+
+def collect_model_tasks(
+    ray: Any,
+    refs: Mapping[Any, tuple[str, int, int]],
+    out: Path,
+    say: Callable[[str], None],
+    progress_bar: bool,
+    desc: str,
+) -> int:
+    """Write each finished model task's files under ``out`` as it comes back (the model's
+    ``stage.json`` last: a driver killed in between retrains rather than trusts); returns the
+    number done. The tasks still running when this raises are cancelled."""
     bar = None
     if progress_bar and refs:
         from oneact_gym._progress import progress
 
-        bar = progress(total=len(refs), desc="bench models (ray)", unit="model")
+        bar = progress(total=len(refs), desc=desc, unit="model")
     done, waiting = 0, list(refs)
     try:
         while waiting:
@@ -194,7 +222,6 @@ def fill_grid(
             task, n_demos, seed = refs[ready[0]]
             files = ray.get(ready[0])
             stage = f"models/{task}/d{n_demos}_s{seed}/stage.json"
-            # the stage record last: a driver killed in between retrains rather than trusts
             for rel in sorted(files, key=lambda r: r == stage):
                 _write_bytes(out / rel, files[rel])
             done += 1
@@ -206,4 +233,4 @@ def fill_grid(
             bar.close()
         for ref in waiting:
             ray.cancel(ref, force=True)
-    return {"submitted": len(refs), "done": done}
+    return done

@@ -1,0 +1,137 @@
+"""``bench --suite execution --backend ray``: each (task, demos, seed) model of the execution
+suite and all its cells (rules x conditions) as one Ray task, results into the suite's cache.
+
+The same shape as the Table 1 grid on Ray (:mod:`~oneact_gym.experiments.bench.ray_bench`): the
+driver augments each task's dataset, puts its files in the object store once and submits one
+task per model whose cells are not all in the cache; a task unpacks the dataset into a scratch
+folder, runs :func:`~oneact_gym.experiments.bench.execution_suite.run_model_cells` exactly as
+the local suite does (the model, its early snapshot for ``bid``, every cell) and returns the
+files it made, which the driver writes under ``OUT`` with the one crash-safe writer.
+:func:`~oneact_gym.experiments.bench.execution_suite.run_execution_suite` then reads every cell
+from the cache and writes the reports, so a Ray run writes the same ``execution_results.csv`` as
+a local one.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from oneact_gym.experiments.bench.execution_models import early_steps
+from oneact_gym.experiments.bench.execution_suite import ExecutionSuite, cell_plan, run_model_cells
+from oneact_gym.experiments.bench.grid import task_dataset
+from oneact_gym.experiments.bench.ray_bench import (
+    _folder_files,
+    _quiet,
+    _write_bytes,
+    collect_model_tasks,
+    model_resources,
+    model_threads,
+    returned_files,
+)
+from oneact_gym.experiments.stages import (
+    EvalEnvs,
+    policy_stage_key,
+    read_json,
+    settings_hash,
+    weights_key,
+)
+from oneact_gym.parallel.backend import import_ray
+
+__all__ = ["fill_suite", "pending_suite_models"]
+
+
+def _complete(suite: ExecutionSuite, out: Path, task: str, n_demos: int, seed: int,
+              dataset_key: str) -> bool:  # fmt: skip
+    """Whether ``out`` holds this model, its early snapshot and every cell of the suite."""
+    cfg = suite.bench
+    model_dir = out / "models" / task / f"d{n_demos}_s{seed}"
+    steps = int(cfg.steps.get(task, 3000))
+    for folder, n in ((model_dir, steps), (model_dir / "early", early_steps(steps))):
+        want = policy_stage_key(dataset_key, n, str(cfg.preset), seed, cfg.act_overrides)
+        if read_json(folder / "stage.json") != want or not (folder / "policy.json").is_file():
+            return False
+    keys = (weights_key(model_dir), weights_key(model_dir / "early"))
+    cell_dir = out / "execution" / task / f"d{n_demos}_s{seed}"
+    for pert, size in suite.conditions():
+        for *_, rel, settings in cell_plan(suite, keys, pert, size):
+            cached = read_json(cell_dir / rel)
+            if not (isinstance(cached, dict) and cached.get("key") == settings_hash(settings)):
+                return False
+    return True
+
+
+def pending_suite_models(suite: ExecutionSuite, out: Path, task: str) -> list[tuple[int, int]]:
+    """The ``(demos, seed)`` models of ``task`` whose suite cells are not all in ``out``."""
+    from oneact_gym.policies import ChunkDataset
+
+    cfg = suite.bench
+    cameras = () if cfg.obs == "state" else None
+    todo = []
+    for n_demos in cfg.demos:
+        ds = ChunkDataset.from_folder(out / "data" / task, cameras=cameras, n_episodes=n_demos)
+        key = f"{ds.fingerprint()}:{n_demos}"
+        for seed in cfg.seeds:
+            if not _complete(suite, out, task, n_demos, seed, key):
+                todo.append((n_demos, seed))
+    return todo
+
+
+def _suite_model_task(
+    suite: ExecutionSuite,
+    task: str,
+    n_demos: int,
+    seed: int,
+    data: dict[str, bytes],
+    threads: int | None,
+) -> dict[str, bytes]:
+    """Body of one Ray task: the model and its cells in a scratch folder, the files made."""
+    from oneact_gym.policies.devices import set_torch_threads
+    from oneact_gym.tasks import load_user_tasks
+
+    load_user_tasks()  # the driver's --import modules and task entry points
+    set_torch_threads(threads, suite.bench.device)
+    cfg = suite.bench
+    with tempfile.TemporaryDirectory(prefix="oneact-ray-suite-") as tmp:
+        out = Path(tmp)
+        for rel, blob in data.items():
+            _write_bytes(out / "data" / task / rel, blob)
+        with EvalEnvs(task, min(cfg.n_envs, cfg.episodes), cfg.env_kwargs()) as envs:
+            run_model_cells(suite, out, task, n_demos, seed, envs, _quiet, False)
+        return returned_files(out)
+
+
+def fill_suite(
+    suite: ExecutionSuite,
+    out: str | Path,
+    *,
+    progress_bar: bool = True,
+    say: Callable[[str], None] = print,
+) -> dict[str, int]:
+    """Compute every model and cell of ``suite`` missing from ``out`` on the connected Ray
+    cluster (inside ``use_backend("ray")``); returns ``{"submitted", "done"}`` models.
+
+    Raises:
+        ImportError: Ray is not installed (one line with the install hint).
+    """
+    ray = import_ray()
+    out = Path(out)
+    cfg = suite.bench
+    threads = model_threads(cfg)
+    remote = ray.remote(_suite_model_task).options(**model_resources(cfg, threads),
+                                                   max_retries=0)  # fmt: skip
+    refs: dict[Any, tuple[str, int, int]] = {}
+    for task in cfg.tasks:
+        data_dir, _ = task_dataset(cfg, out, task, progress_bar)
+        todo = pending_suite_models(suite, out, task)
+        if not todo:
+            continue
+        data_ref = ray.put(_folder_files(data_dir))
+        for n_demos, seed in todo:
+            refs[remote.remote(suite, task, n_demos, seed, data_ref, threads)] = (task, n_demos,
+                                                                                  seed)  # fmt: skip
+    say(f"[execution] ray: {len(refs)} model task(s) submitted")
+    done = collect_model_tasks(ray, refs, out, say, progress_bar, "suite models (ray)")
+    return {"submitted": len(refs), "done": done}
