@@ -250,7 +250,7 @@ def test_execution_suite_names_match_the_cli_and_the_issue():
     from oneact_gym.experiments.bench.execution_suite import PERTURBATION_SIZES, RULES, rule_table
 
     assert RULES == ("none", "chunk_m", "fixed", "adaptive", "adaptive+reset", "cogact",
-                     "async", "bid", "consensus")  # fmt: skip (the issue's eight, then ours)
+                     "async", "bid", "consensus", "rtc")  # fmt: skip (the issue's eight, ours, rtc)
     assert ("clean", *PERTURBATION_SIZES) == PERTURBATION_CHOICES
     assert all(len(s) == 2 for p, s in PERTURBATION_SIZES.items() if p != "wallclock")
     assert PERTURBATION_SIZES["wallclock"] == (1, 2, 5, 10)  # issue #28's d
@@ -316,26 +316,32 @@ def test_execution_scoreboard_counts_each_rules_verdicts_and_the_report_shows_it
 def test_execution_suite_end_to_end_resumes(tmp_path):
     from oneact_gym.experiments.bench.execution_suite import ExecutionSuite, run_execution_suite
 
-    suite = ExecutionSuite(bench=TINY, rules=("none", "async", "bid"),
+    suite = ExecutionSuite(bench=TINY, rules=("none", "async", "bid", "rtc"),
                            perturbations=("clean", "displace"))  # fmt: skip
     result = run_execution_suite(suite, tmp_path, progress_bar=False, verbose=False)
-    assert len(result["cells"]) == 3 * 3  # clean + two displace sizes, three rules
+    assert len(result["cells"]) == 3 * 4  # clean + two displace sizes, four rules
     rows = list(csv.DictReader(open(tmp_path / "execution_results.csv")))
     assert {r["perturbation"] for r in rows} == {"clean", "displace"}
-    assert {r["rule"] for r in rows} == {"none", "async", "bid"}
+    assert {r["rule"] for r in rows} == {"none", "async", "bid", "rtc"}
     assert all(int(r["pairs_vs_none"]) == 2 for r in rows if r["rule"] != "none")
-    # 10-step episodes: plain chunking and async run on their first chunk; bid decides each step
+    # 10-step episodes: plain chunking and async run on their first chunk; bid decides each
+    # step, rtc queries again after 5
     assert all(r["jerk_rms"] and r["atv"] and r["max_step_m"] for r in rows)
-    assert {r["rule"] for r in rows if r["switch_jump_m"]} == {"bid"}
+    assert {r["rule"] for r in rows if r["switch_jump_m"]} == {"bid", "rtc"}  # rtc: m = 5
     assert (tmp_path / "success_vs_perturbation.png").stat().st_size > 1000
     assert (tmp_path / "models" / "push" / "d3_s0" / "early" / "policy.json").is_file()
+    # rtc runs on a second model of the same data and seed, trained with the prefix input
+    rtc = json.loads((tmp_path / "models/push/d3_s0+rtc_max_prefix_10/policy.json").read_text())
+    assert rtc["config"]["rtc_max_prefix"] == 10
+    plain = json.loads((tmp_path / "models/push/d3_s0/policy.json").read_text())
+    assert plain["config"]["rtc_max_prefix"] == 0
     r = subprocess.run(
         [sys.executable, "-m", "oneact_gym.cli", "bench", "--suite", "execution", "--budget",
          "smoke", "--demos", "3", "--episodes", "2", "--steps", "2", "--envs", "2",
-         "--max-steps", "10", "--rules", "none,async,bid", "--perturbations", "clean,displace",
+         "--max-steps", "10", "--rules", "none,async,bid,rtc", "--perturbations", "clean,displace",
          "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
-    assert r.stdout.count("(cached)") == 9 and "trained in" not in r.stdout
+    assert r.stdout.count("(cached)") == 12 and "trained in" not in r.stdout
     assert "--suite execution" in r.stdout.strip().splitlines()[-1]

@@ -140,7 +140,7 @@ def test_the_presets_of_earlier_releases_are_views_of_the_registry():
     from oneact_gym.execution.presets import ENSEMBLE_MODES, EXECUTION_MODES, PAPER_VARIANTS
 
     assert list(ENSEMBLE_MODES) == ["none", "fixed", "adaptive", "reset", "adaptive+reset"]
-    assert list(EXECUTION_MODES) == ["chunk_m", "cogact", "async", "consensus"]
+    assert list(EXECUTION_MODES) == ["chunk_m", "cogact", "async", "consensus", "rtc"]
     assert PAPER_VARIANTS["only_reset"] == ("reset", {"beta": 1.0, "cutoff": 0.5})
     bid = get_mode("bid")
     assert bid.params["n_samples"] == BidConfig().n_samples and bid.needs_weak_policy

@@ -223,7 +223,12 @@ class TemporalEnsembleWrapper:
         chunks = None
         needs = None if ens is None else ens.needs_chunk()
         if needs is None or needs.any():
-            chunks, single = self._query(obs, single, starts)
+            extra = {}
+            if ens is not None and getattr(ens, "wants_prefix", False):  # rtc: committed actions
+                prefix, lens = ens.prefix()
+                if np.any(lens):  # none committed: any chunk policy's plain call
+                    extra = {"prefix": prefix, "prefix_len": lens}
+            chunks, single = self._query(obs, single, starts, extra)
             if ens is None:
                 ens = self._build(chunks.shape)
             elif chunks.shape[0] != ens.n_envs:
@@ -235,9 +240,12 @@ class TemporalEnsembleWrapper:
         elif single is None:
             single = self._single
         actions = ens.update(chunks).astype(self._dtype, copy=False)
-        if needs is None or chunks is None:
+        took = getattr(ens, "took_chunk", None)  # rules whose chunks arrive late say when
+        if took is not None:
+            needs = took
+        elif needs is None or chunks is None:
             needs = np.full(ens.n_envs, chunks is not None)
-        self.last_diagnostics = {**ens.diagnostics, "new_chunk": np.asarray(needs, dtype=bool)}
+        self.last_diagnostics = {**ens.diagnostics, "new_chunk": np.array(needs, dtype=bool)}
         return (actions[0] if single else actions), state
 
     def reset(self, env_indices: Sequence[int] | np.ndarray | None = None) -> None:
@@ -281,10 +289,12 @@ class TemporalEnsembleWrapper:
         return self.ensembler
 
     def _query(
-        self, obs: Any, single: bool | None, starts: np.ndarray | None
-    ) -> tuple[np.ndarray, bool | None]:
-        """The policy's ``(n_envs, H, A)`` float chunks for ``obs``, and whether it was single."""
-        chunks = _to_numpy(self._predict_chunk(obs))
+        self, obs: Any, single: bool | None, starts: np.ndarray | None,
+        extra: Mapping[str, Any] | None = None,
+    ) -> tuple[np.ndarray, bool | None]:  # fmt: skip
+        """The policy's ``(n_envs, H, A)`` float chunks for ``obs`` (``extra``: keyword
+        arguments of ``predict_chunk``, the ``rtc`` prefix), and whether it was single."""
+        chunks = _to_numpy(self._predict_chunk(obs, **(extra or {})))
         self.n_policy_calls += 1
         if chunks.ndim == 2:
             if single is False:

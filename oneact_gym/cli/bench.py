@@ -77,7 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--rules",
         type=execution_modes,
         default=None,
-        help="--suite execution: execution modes (default: the suite's nine), e.g. "
+        help="--suite execution: execution modes (default: the suite's ten), e.g. "
         "none,cogact,bid, a group, or 'all'",
     )
     parser.add_argument(

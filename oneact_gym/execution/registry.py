@@ -84,6 +84,10 @@ class ModeSpec:
             (``bid``'s forward contrast).
         table1_key: for a Table 1 column, its path in ``reference/paper_table1.json["modes"]``.
         description: one line for listings and docs.
+        policy_config: :class:`~oneact_gym.policies.ACTConfig` fields of the policy the mode is
+            meant for (``rtc``: ``rtc_max_prefix``); ``bench --suite execution`` trains that
+            policy beside the plain one and runs the mode on it. Any chunk policy runs it
+            otherwise.
     """
 
     name: str
@@ -97,6 +101,7 @@ class ModeSpec:
     needs_weak_policy: bool = False
     table1_key: tuple[str, ...] | None = None
     description: str = ""
+    policy_config: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name or "," in self.name:
@@ -106,6 +111,7 @@ class ModeSpec:
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
         object.__setattr__(self, "overrides", MappingProxyType(dict(self.overrides)))
         object.__setattr__(self, "groups", frozenset(self.groups))
+        object.__setattr__(self, "policy_config", MappingProxyType(dict(self.policy_config)))
 
     def rule_class(self) -> Any:
         """The rule class (imported now), or ``None`` for an executor that is the whole rule."""
@@ -129,6 +135,7 @@ class ModeSpec:
             executor=self.executor, base=self.base or self.name,
             overrides={**self.overrides, **overrides}, groups=frozenset(), in_suite=False,
             needs_weak_policy=self.needs_weak_policy, description=self.description,
+            policy_config=self.policy_config,
         )  # fmt: skip
 
 
@@ -152,7 +159,7 @@ def register_mode(spec: ModeSpec, *, replace: bool = False) -> ModeSpec:
             executor=base.executor, base=base.name, overrides=spec.overrides,
             groups=spec.groups, in_suite=spec.in_suite,
             needs_weak_policy=base.needs_weak_policy, table1_key=spec.table1_key,
-            description=spec.description,
+            description=spec.description, policy_config=base.policy_config,
         )  # fmt: skip
     _REGISTRY[spec.name] = spec
     return spec
@@ -262,7 +269,7 @@ def make_executor(
 # ---------------------------------------------------------------------- the built-in modes
 # Registration order is report order: run's five ensembling modes come out as none, fixed,
 # adaptive, reset, adaptive+reset, and the execution suite's rules as none, chunk_m, fixed,
-# adaptive, adaptive+reset, cogact, async, bid, consensus.
+# adaptive, adaptive+reset, cogact, async, bid, consensus, rtc.
 _PAPER = frozenset({"ensembling"})
 _RULES = frozenset({"rules"})
 _BUILTIN: tuple[ModeSpec, ...] = (
@@ -316,6 +323,13 @@ _BUILTIN: tuple[ModeSpec, ...] = (
     ModeSpec("consensus", {"n_action_steps": 5, "tol": 0.1, "align": 10},
              rule="oneact_gym.execution.consensus:ConsensusEnsembler", groups=_RULES,
              description="ours: chunk_m averaging the chunks that agree with the newest"),
+    # Real-time chunking for ACT (#28, execution/rtc.py): chunk_m's m = 5, the actions committed
+    # during inference passed to a policy trained with them as an input (up to 10: the wall
+    # clock's largest d); delay_steps is the inference time (0: at once, then it is chunk_m)
+    ModeSpec("rtc", {"n_action_steps": 5, "delay_steps": 0},
+             rule="oneact_gym.execution.rtc:RTCQueue", groups=_RULES,
+             policy_config={"rtc_max_prefix": 10},
+             description="real-time chunking: the committed actions as the next chunk's prefix"),
 )  # fmt: skip
 
 _T1 = frozenset({"paper", "bench"})

@@ -223,6 +223,7 @@ class AsyncChunkQueue(ChunkRule):
         self._pend_t = np.full(E, -1, dtype=np.intp)  # request step of the chunk in flight
         self._last = np.zeros((E, A))
         self._has_last = np.zeros(E, dtype=bool)
+        self.took_chunk = np.zeros(E, dtype=bool)  # a chunk was merged at the last update
 
     def _clear(self, idx: np.ndarray) -> None:
         self._step[idx] = 0
@@ -265,12 +266,14 @@ class AsyncChunkQueue(ChunkRule):
             x = self._check_chunks(chunks)
         H = self.chunk_size
         out = np.empty((self.n_envs, self.action_dim))
+        self.took_chunk[:] = False
         for e in range(self.n_envs):
             now = int(self._step[e])
             if need[e]:
                 self._queries[e] += 1
                 if self.delay == 0 or now == 0:  # the first chunk of an episode is awaited
                     self._merge(e, x[e], now)
+                    self.took_chunk[e] = True
                 else:
                     self._pending[e] = x[e]
                     self._pend_t[e] = now
@@ -278,6 +281,7 @@ class AsyncChunkQueue(ChunkRule):
             if pt >= 0 and now >= pt + self.delay:
                 self._merge(e, self._pending[e], pt)
                 self._pend_t[e] = -1
+                self.took_chunk[e] = True
             if now < self._q_to[e]:
                 out[e] = self._q[e, now % (2 * H)]
                 self._last[e] = out[e]

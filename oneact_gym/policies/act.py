@@ -297,6 +297,8 @@ class ACTModel(nn.Module):
         self.decoder = _Decoder(c.n_decoder_layers, d, c.n_heads, c.dim_feedforward, c.dropout)
         self.action_head = nn.Linear(d, action_dim)
         self._reset_parameters()
+        # --- committed-prefix input (training-time RTC), built last for the same reason
+        self.prefix_proj = nn.Linear(action_dim, d) if config.rtc_max_prefix > 0 else None
         # --- auxiliary scene head (training only; built after the initialisation above, so it
         # draws its initial weights last and a model without it starts exactly as before)
         self.aux_scene_dim = scene_dim if (config.aux_scene_weight > 0 and self.cameras) else 0
@@ -387,6 +389,28 @@ class ACTModel(nn.Module):
         feats = [self._features(i, self._prep_image(images[:, i])) for i in range(n_cams)]
         return torch.cat(feats, dim=1)
 
+    def _decoder_input(
+        self, query_pos: Tensor, prefix: Tensor | None, prefix_len: Tensor | None
+    ) -> Tensor:
+        """The decoder's input tokens: zeros (ACT), plus the projected committed actions at the
+        first ``prefix_len`` positions of a model with the prefix input."""
+        tgt = torch.zeros_like(query_pos)
+        if prefix is None or prefix_len is None:
+            return tgt
+        if self.prefix_proj is None:
+            raise ValueError(
+                "this policy was trained without the committed-prefix input "
+                "(rtc_max_prefix=0): train one with --set rtc_max_prefix=N"
+            )
+        B, H, _ = query_pos.shape
+        P = prefix.shape[1]
+        if P > H:
+            raise ValueError(f"prefix has {P} actions, more than the chunk's {H}")
+        pos = torch.arange(P, device=prefix.device)
+        keep = (pos[None, :] < prefix_len.to(prefix.device)[:, None]).to(query_pos.dtype)
+        tgt[:, :P] = self.prefix_proj(prefix) * keep[:, :, None]
+        return tgt
+
     # ------------------------------------------------------------------ forward
     def forward(
         self,
@@ -397,6 +421,8 @@ class ACTModel(nn.Module):
         is_pad: Tensor | None = None,
         z: Tensor | None = None,
         return_aux: bool = False,
+        prefix: Tensor | None = None,
+        prefix_len: Tensor | None = None,
     ) -> tuple[Tensor, ...]:
         """Predict a normalised action chunk.
 
@@ -411,6 +437,10 @@ class ACTModel(nn.Module):
                 CVAE prior, for policies that sample chunks); ``None``: z = 0.
             return_aux: also return the auxiliary scene prediction (B, scene_dim), normalised
                 (``None`` for a model without the head): training only.
+            prefix: (B, P, action_dim) normalised committed actions, entry ``j`` for chunk
+                position ``j`` (``config.rtc_max_prefix > 0`` only); with ``prefix_len`` (B,)
+                ints, the first ``prefix_len[b]`` are read: the decoder query of each such
+                position gets the projected action added. ``None``: plain ACT.
 
         Returns:
             ``(chunk, mu, logvar)``: chunk (B, H, action_dim); mu/logvar (B, latent_dim) or
@@ -452,7 +482,8 @@ class ACTModel(nn.Module):
             )
         memory = self.encoder(src, src_pos)
         query_pos = self.query_embed.expand(B, -1, -1)
-        out = self.decoder(torch.zeros_like(query_pos), query_pos, memory, src_pos)
+        out = self.decoder(self._decoder_input(query_pos, prefix, prefix_len), query_pos, memory,
+                           src_pos)  # fmt: skip
         if return_aux:
             return self.action_head(out), mu, logvar, aux
         return self.action_head(out), mu, logvar

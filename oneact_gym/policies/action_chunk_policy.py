@@ -382,13 +382,21 @@ class ActionChunkPolicy:
         target = self.processor.normalize("action", batch.action)
         aux_w = self.config.aux_scene_weight
         extra = {"return_aux": True} if aux_w > 0 else {}
+        mask = batch.is_pad
+        P = self.config.rtc_max_prefix
+        if P > 0 and use_posterior:  # training-time RTC: d committed actions per sample
+            B, H = target.shape[:2]
+            d = torch.randint(0, P + 1, (B,), device=target.device)
+            extra = {**extra, "prefix": target[:, :P], "prefix_len": d}
+            committed = torch.arange(H, device=target.device)[None, :] < d[:, None]
+            mask = committed if mask is None else mask | committed  # loss on the rest
         if use_posterior:
             out = self.model(**inputs, actions=target, is_pad=batch.is_pad, **extra)
             kl = kl_divergence(out[1], out[2])
         else:
             out = self.model(**inputs, **extra)
             kl = out[0].new_zeros(())
-        l1 = masked_l1(out[0], target, batch.is_pad)
+        l1 = masked_l1(out[0], target, mask)
         losses = {"l1": l1, "kl": kl, "total": l1 + self.config.kl_weight * kl}
         if aux_w > 0 and out[3] is not None:
             scene = self.processor.normalize("scene", batch.scene)
@@ -481,16 +489,26 @@ class ActionChunkPolicy:
         return None if self.train_result is None else dataclasses.asdict(self.train_result)
 
     # ------------------------------------------------------------------ inference
-    def predict_chunk(self, observation: Mapping[str, Any]) -> np.ndarray:
+    def predict_chunk(
+        self,
+        observation: Mapping[str, Any],
+        prefix: Any = None,
+        prefix_len: Any = None,
+    ) -> np.ndarray:
         """Predict the next H actions, ``(n_envs, H, 4)`` float32 in metres (z = 0).
 
         Args:
             observation: the env's Dict observation, single (``state`` (4,)) or batched
                 (``state`` (n, 4)); numpy arrays or torch tensors; images uint8 (h, w, 3) or
                 (n, h, w, 3).
+            prefix: ``(n_envs, P, 4)`` committed actions [m] (entry ``j`` for chunk position
+                ``j``), for a policy trained with ``rtc_max_prefix > 0``; ``None``: none.
+            prefix_len: ``(n_envs,)`` how many of each env's prefix to read (default all ``P``).
         """
         self.processor.require_stats()
         inputs, _, _ = self.processor.observation_inputs(observation)
+        if prefix is not None:
+            inputs = {**inputs, **self.processor.prefix_inputs(prefix, prefix_len)}
         was_training = self.model.training
         self.model.eval()
         try:

@@ -122,6 +122,12 @@ class ACTConfig:
             tokens; 0 = off. Training-time supervision only (sim-only information, which the
             paper did not use): the scene is never an input, and the policy runs from cameras
             and joints alone. Needs cameras.
+        rtc_max_prefix: training-time real-time chunking (#28): the decoder also reads the first
+            ``d`` actions of the chunk (the actions already committed while the chunk is being
+            computed), ``d`` drawn uniformly from ``0 .. rtc_max_prefix`` per training sample,
+            and the L1 loss covers the rest of the chunk; 0 = off (plain ACT). At inference
+            :meth:`~oneact_gym.policies.ActionChunkPolicy.predict_chunk` takes the committed
+            actions as ``prefix`` (the ``rtc`` execution mode passes them).
     """
 
     chunk_size: int = 25
@@ -151,6 +157,7 @@ class ACTConfig:
     n_keypoints: int = 32
     random_shift: int = 0
     aux_scene_weight: float = 0.0
+    rtc_max_prefix: int = 0
 
     def __post_init__(self) -> None:
         # normalise container types first so JSON round trips compare equal
@@ -225,6 +232,11 @@ class ACTConfig:
         if not (math.isfinite(self.aux_scene_weight) and self.aux_scene_weight >= 0):
             raise ValueError(
                 f"aux_scene_weight must be finite and >= 0, got {self.aux_scene_weight}"
+            )
+        p = self.rtc_max_prefix
+        if isinstance(p, bool) or not isinstance(p, int) or not 0 <= p < self.chunk_size:
+            raise ValueError(
+                f"rtc_max_prefix must be an integer in [0, chunk_size={self.chunk_size}), got {p!r}"
             )
         if self.aux_scene_weight > 0 and not self.cameras:
             raise ValueError(

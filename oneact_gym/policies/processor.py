@@ -145,6 +145,26 @@ class ACTProcessor:
             "images": batch.images if self.config.cameras else None,
         }
 
+    def prefix_inputs(self, prefix: Any, prefix_len: Any = None) -> dict[str, Tensor]:
+        """The ``prefix`` / ``prefix_len`` network inputs of committed actions ``(n, P, A)``
+        [m] (normalised), checked against ``config.rtc_max_prefix``."""
+        x = np.asarray(prefix, dtype=np.float32)
+        a_dim = self.dims["action"]
+        if x.ndim != 3 or x.shape[2] != a_dim:
+            raise ValueError(f"prefix must be (n_envs, P, {a_dim}); got {x.shape}")
+        n, P = x.shape[:2]
+        lens = np.full(n, P) if prefix_len is None else np.asarray(prefix_len).reshape(-1)
+        if lens.shape[0] != n or (lens < 0).any() or (lens > P).any():
+            raise ValueError(f"prefix_len must be {n} counts in 0..{P}; got {lens.tolist()}")
+        if int(lens.max(initial=0)) > self.config.rtc_max_prefix:
+            raise ValueError(
+                f"a prefix of {int(lens.max())} actions; this policy was trained with up to "
+                f"rtc_max_prefix={self.config.rtc_max_prefix} (0: no prefix input)"
+            )
+        t = torch.as_tensor(x, device=self.device)
+        n_read = torch.as_tensor(lens, dtype=torch.long, device=self.device)
+        return {"prefix": self.normalize("action", t), "prefix_len": n_read}
+
     def observation_inputs(
         self, observation: Mapping[str, Any]
     ) -> tuple[dict[str, Tensor | None], int, bool]:

@@ -109,3 +109,37 @@ def ensure_models(
             f"{winfo['wall_time_s']:.0f} s"
         )
     return policy, weak
+
+
+def ensure_variant_model(
+    task: str,
+    data_dir: Path,
+    model_dir: Path,
+    n_demos: int,
+    steps: int,
+    *,
+    preset: str,
+    seed: int,
+    obs: str,
+    device: str = "auto",
+    act_overrides: dict[str, Any],
+    tensorboard_log: Path | None = None,
+    progress_bar: bool = False,
+    say: Callable[[str], None] = print,
+) -> Any:
+    """The policy of one (task, demos, seed) trained with ``act_overrides`` (a mode's
+    ``policy_config`` over the bench's own: ``rtc``'s prefix input), trained or loaded from
+    ``model_dir``; same data, steps and seed as the plain model beside it."""
+    from oneact_gym.policies import ChunkDataset
+
+    cameras = () if obs == "state" else None
+    ds = ChunkDataset.from_folder(data_dir, cameras=cameras, n_episodes=n_demos)
+    policy, info = ensure_policy(
+        ds, model_dir, steps, preset=preset, seed=seed, device=device,
+        tensorboard_log=tensorboard_log, tb_log_name=f"{task}_{model_dir.name}",
+        progress_bar=progress_bar, dataset_key=f"{ds.fingerprint()}:{n_demos}",
+        act_overrides=dict(act_overrides),
+    )  # fmt: skip
+    trained = "cached" if info["skipped"] else f"trained in {info['wall_time_s']:.0f} s"
+    say(f"[execution] {task} {model_dir.name}: model {trained}")
+    return policy

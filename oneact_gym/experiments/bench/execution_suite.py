@@ -33,7 +33,7 @@ from oneact_gym.experiments.bench.cells import (
     compare_paired,
     smoothness_lines,
 )
-from oneact_gym.experiments.bench.execution_models import ensure_models
+from oneact_gym.experiments.bench.execution_models import ensure_models, ensure_variant_model
 from oneact_gym.experiments.bench.grid import BenchConfig
 from oneact_gym.experiments.stages import (
     EvalEnvs,
@@ -50,9 +50,12 @@ __all__ = [
     "ExecutionSuite",
     "cell_plan",
     "condition_name",
+    "model_keys",
+    "policy_variants",
     "rule_table",
     "suite_rules",
     "run_execution_suite",
+    "rule_policy",
     "run_model_cells",
     "scoreboard",
 ]
@@ -67,8 +70,10 @@ def suite_rules() -> tuple[str, ...]:
 
 RULES: tuple[str, ...] = suite_rules()
 """The built-in rules of the suite (the names of its CSV): none, chunk_m, fixed, adaptive,
-adaptive+reset, cogact, async, bid, consensus; ``docs/ensembling.md`` writes each down.
-``consensus`` is this project's own rule (issue #14, :mod:`oneact_gym.execution.consensus`)."""
+adaptive+reset, cogact, async, bid, consensus, rtc; ``docs/ensembling.md`` writes each down.
+``consensus`` is this project's own rule (issue #14, :mod:`oneact_gym.execution.consensus`);
+``rtc`` runs on a second model trained with the committed prefix as an input (issue #28,
+:mod:`oneact_gym.execution.rtc`)."""
 
 PERTURBATION_SIZES: dict[str, tuple[float, ...]] = {
     "displace": (0.04, 0.08),  # metres, once per episode in steps 10..30
@@ -190,6 +195,28 @@ def _run_task(
     return grid
 
 
+def policy_variants(suite: ExecutionSuite) -> dict[str, dict[str, Any]]:
+    """Tag -> ACTConfig fields of each policy the suite's rules need besides the plain model
+    (``rtc``: ``"+rtc_max_prefix_10" -> {"rtc_max_prefix": 10}``); the tag ends the model's
+    folder name (``models/<task>/d<N>_s<seed><tag>``). The plain model's tag is ``""``."""
+    from oneact_gym.execution.registry import get_mode
+
+    out: dict[str, dict[str, Any]] = {}
+    for rule in suite.rules:
+        conf = dict(get_mode(rule).policy_config)
+        if conf:
+            out["+" + "+".join(f"{k}_{v}" for k, v in sorted(conf.items()))] = conf
+    return out
+
+
+def rule_policy(rule: str) -> str:
+    """The tag of the policy ``rule`` runs on (:func:`policy_variants`; ``""``: the plain one)."""
+    from oneact_gym.execution.registry import get_mode
+
+    conf = dict(get_mode(rule).policy_config)
+    return "+" + "+".join(f"{k}_{v}" for k, v in sorted(conf.items())) if conf else ""
+
+
 def run_model_cells(
     suite: ExecutionSuite,
     out: Path,
@@ -200,35 +227,53 @@ def run_model_cells(
     say: Callable[[str], None],
     progress_bar: bool,
 ) -> dict[tuple[str, float, str], Any]:
-    """One (task, demos, seed) model of the suite (trained or loaded from ``out/models``) and
-    every cell of it: ``(perturbation, size, rule) -> EvalResult``. The local suite and each Ray
-    task of :mod:`~oneact_gym.experiments.bench.ray_suite` run this."""
+    """One (task, demos, seed) model of the suite (trained or loaded from ``out/models``), the
+    models its rules need besides it (:func:`policy_variants`), and every cell of them:
+    ``(perturbation, size, rule) -> EvalResult``. The local suite and each Ray task of
+    :mod:`~oneact_gym.experiments.bench.ray_suite` run this."""
     cfg = suite.bench
     model_dir = out / "models" / task / f"d{n_demos}_s{seed}"
+    steps = int(cfg.steps.get(task, 3000))
     policy, weak = ensure_models(
-        task, out / "data" / task, model_dir, n_demos, int(cfg.steps.get(task, 3000)),
+        task, out / "data" / task, model_dir, n_demos, steps,
         preset=cfg.preset, seed=seed, obs=cfg.obs, device=cfg.device,
         tensorboard_log=out / "runs", progress_bar=progress_bar, say=say,
         act_overrides=cfg.act_overrides,
     )  # fmt: skip
-    keys = (weights_key(model_dir), weights_key(model_dir / "early"))
+    policies = {"": policy, "weak": weak}
+    for tag, conf in policy_variants(suite).items():
+        policies[tag] = ensure_variant_model(
+            task, out / "data" / task, model_dir.with_name(model_dir.name + tag), n_demos, steps,
+            preset=str(cfg.preset), seed=seed, obs=cfg.obs, device=cfg.device,
+            act_overrides={**cfg.act_overrides, **conf}, tensorboard_log=out / "runs",
+            progress_bar=progress_bar, say=say,
+        )  # fmt: skip
+    keys = model_keys(suite, model_dir)
     cell_dir = out / "execution" / task / f"d{n_demos}_s{seed}"
     results = {}
     for pert, size in suite.conditions():
         for rule, res in _run_condition(
-            suite, policy, weak, keys, envs, cell_dir, pert, size, say, progress_bar
+            suite, policies, keys, envs, cell_dir, pert, size, say, progress_bar
         ).items():
             results[(pert, size, rule)] = res
     return results
 
 
+def model_keys(suite: ExecutionSuite, model_dir: Path) -> dict[str, str]:
+    """Tag -> :func:`~oneact_gym.experiments.stages.weights_key` of the model at ``model_dir``,
+    its early snapshot (``"weak"``) and its :func:`policy_variants`."""
+    keys = {"": weights_key(model_dir), "weak": weights_key(model_dir / "early")}
+    for tag in policy_variants(suite):
+        keys[tag] = weights_key(model_dir.with_name(model_dir.name + tag))
+    return keys
+
+
 def cell_plan(
-    suite: ExecutionSuite, keys: tuple[str, str], pert: str, size: float
+    suite: ExecutionSuite, keys: Mapping[str, str], pert: str, size: float
 ) -> list[tuple[str, str, dict[str, Any], str, dict[str, Any]]]:
-    """The cells of one condition of a model whose weights have ``keys`` (the model's and its
-    early snapshot's :func:`~oneact_gym.experiments.stages.weights_key`): ``(rule, mode,
-    params, cache file relative to the model's cell folder, cache settings)``; a rule with no
-    variant for the condition (``bid`` on the wall clock) is left out."""
+    """The cells of one condition of a model whose weights have ``keys`` (:func:`model_keys`):
+    ``(rule, mode, params, cache file relative to the model's cell folder, cache settings)``;
+    a rule with no variant for the condition (``bid`` on the wall clock) is left out."""
     from oneact_gym.execution.registry import get_mode
     from oneact_gym.execution.wallclock import runs_on_wall_clock
 
@@ -240,8 +285,8 @@ def cell_plan(
         if pert in CLOCK_CONDITIONS and not runs_on_wall_clock(rule):
             continue  # bid: two sampled policies per decision, no wall-clock variant
         weak_key = get_mode(rule).needs_weak_policy
-        key_params = {**params, "weak_weights": keys[1]} if weak_key else params
-        settings = eval_cache_key(weights=keys[0], mode=mode, params=key_params,
+        key_params = {**params, "weak_weights": keys["weak"]} if weak_key else params
+        settings = eval_cache_key(weights=keys[rule_policy(rule)], mode=mode, params=key_params,
                                   episodes=cfg.episodes, eval_seed=cfg.eval_seed,
                                   env_kwargs=env_key, max_steps=cfg.max_steps)  # fmt: skip
         rel = f"{condition_name(pert, size)}/{rule.replace('+', '_')}.json"
@@ -251,9 +296,8 @@ def cell_plan(
 
 def _run_condition(
     suite: ExecutionSuite,
-    policy: Any,
-    weak: Any,
-    keys: tuple[str, str],
+    policies: Mapping[str, Any],
+    keys: Mapping[str, str],
     envs: EvalEnvs,
     cell_dir: Path,
     pert: str,
@@ -272,6 +316,7 @@ def _run_condition(
     for rule, mode, params, rel, settings in cell_plan(suite, keys, pert, size):
 
         def evaluate(rule: str = rule, mode: str = mode, params: dict = params) -> Any:
+            policy, weak = policies[rule_policy(rule)], policies["weak"]
             if pert in CLOCK_CONDITIONS:
                 wrapped, executor = list(envs.get()), wall_clock_executor(
                     mode, policy, int(size), **params)  # fmt: skip

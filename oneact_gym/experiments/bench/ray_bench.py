@@ -207,7 +207,7 @@ def collect_model_tasks(
     progress_bar: bool,
     desc: str,
 ) -> int:
-    """Write each finished model task's files under ``out`` as it comes back (the model's
+    """Write each finished model task's files under ``out`` as it comes back (the models'
     ``stage.json`` last: a driver killed in between retrains rather than trusts); returns the
     number done. The tasks still running when this raises are cancelled."""
     bar = None
@@ -221,8 +221,9 @@ def collect_model_tasks(
             ready, waiting = ray.wait(waiting, num_returns=1)
             task, n_demos, seed = refs[ready[0]]
             files = ray.get(ready[0])
-            stage = f"models/{task}/d{n_demos}_s{seed}/stage.json"
-            for rel in sorted(files, key=lambda r: r == stage):
+            # every model's stage record after its files, the main model's last
+            main_stage = f"models/{task}/d{n_demos}_s{seed}/stage.json"
+            for rel in sorted(files, key=lambda r: (r.endswith("stage.json"), r == main_stage)):
                 _write_bytes(out / rel, files[rel])
             done += 1
             say(f"[bench] ray: {task} d{n_demos}_s{seed} done ({done}/{len(refs)})")

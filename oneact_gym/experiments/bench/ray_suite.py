@@ -20,7 +20,13 @@ from pathlib import Path
 from typing import Any
 
 from oneact_gym.experiments.bench.execution_models import early_steps
-from oneact_gym.experiments.bench.execution_suite import ExecutionSuite, cell_plan, run_model_cells
+from oneact_gym.experiments.bench.execution_suite import (
+    ExecutionSuite,
+    cell_plan,
+    model_keys,
+    policy_variants,
+    run_model_cells,
+)
 from oneact_gym.experiments.bench.grid import task_dataset
 from oneact_gym.experiments.bench.ray_bench import (
     _folder_files,
@@ -36,7 +42,6 @@ from oneact_gym.experiments.stages import (
     policy_stage_key,
     read_json,
     settings_hash,
-    weights_key,
 )
 from oneact_gym.parallel.backend import import_ray
 
@@ -49,11 +54,15 @@ def _complete(suite: ExecutionSuite, out: Path, task: str, n_demos: int, seed: i
     cfg = suite.bench
     model_dir = out / "models" / task / f"d{n_demos}_s{seed}"
     steps = int(cfg.steps.get(task, 3000))
-    for folder, n in ((model_dir, steps), (model_dir / "early", early_steps(steps))):
-        want = policy_stage_key(dataset_key, n, str(cfg.preset), seed, cfg.act_overrides)
+    models = [(model_dir, steps, cfg.act_overrides),
+              (model_dir / "early", early_steps(steps), cfg.act_overrides)]  # fmt: skip
+    models += [(model_dir.with_name(model_dir.name + tag), steps, {**cfg.act_overrides, **conf})
+               for tag, conf in policy_variants(suite).items()]  # fmt: skip
+    for folder, n, overrides in models:
+        want = policy_stage_key(dataset_key, n, str(cfg.preset), seed, overrides)
         if read_json(folder / "stage.json") != want or not (folder / "policy.json").is_file():
             return False
-    keys = (weights_key(model_dir), weights_key(model_dir / "early"))
+    keys = model_keys(suite, model_dir)
     cell_dir = out / "execution" / task / f"d{n_demos}_s{seed}"
     for pert, size in suite.conditions():
         for *_, rel, settings in cell_plan(suite, keys, pert, size):
