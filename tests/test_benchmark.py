@@ -121,6 +121,28 @@ def test_compare_paired_counts_only_shared_model_scene_pairs():
     assert compare_paired(many_a, many_b) == (12, 12, 0, pytest.approx(2 / 4096))
 
 
+def test_compare_jerk_is_a_paired_sign_test_on_shared_finite_episodes():
+    from dataclasses import replace as dc_replace
+
+    from oneact_gym.experiments.bench.cells import compare_jerk
+
+    def cell(jerks, scenes):
+        r = dc_replace(_flags([True] * len(jerks), scenes),
+                       episode_smoothness={"jerk_rms": jerks})  # fmt: skip
+        return aggregate("push", 3, "x", "none", {0: r}, None)
+
+    nan = float("nan")
+    a = cell([1.0, 2.0, 3.0, 4.0, nan, 9.0], [0, 1, 2, 3, 4, 5])
+    b = cell([2.0, 2.0, 5.0, 5.0, 1.0], [0, 1, 2, 3, 4])
+    # shared finite: scenes 0..3 (4 is NaN in a, 5 only in a); a lower 3x, one tie
+    n, lower, higher, median, p = compare_jerk(a, b)
+    assert (n, lower, higher) == (4, 3, 0) and median == pytest.approx(-1.0)
+    assert p == pytest.approx(mcnemar_exact(3, 0))
+    assert compare_jerk(b, a)[1:3] == (0, 3)
+    n, *_, median, p = compare_jerk(a, cell([nan, nan], [0, 1]))
+    assert n == 0 and median != median and p == 1.0
+
+
 def test_reports_put_the_paper_beside_our_number(tmp_path):
     cells = [
         aggregate("stack", d, v, m, {0: _res(k, 50, 1), 1: _res(k - 5, 50, 2)},
@@ -303,7 +325,7 @@ def test_execution_scoreboard_counts_each_rules_verdicts_and_the_report_shows_it
         for rule, wins in (("none", none_wins), ("cogact", a_wins), ("async", b_wins)):
             cells[("push", 3, pert, size, rule)] = cell(rule, wins)
     board = scoreboard(rows(cells))
-    assert board[2:] == ["| cogact | 3 | 1 | 1 | 0 |", "| async | 3 | 0 | 1 | 1 |"]
+    assert board[2:] == ["| cogact | 3 | 1 | 1 | 0 | 0 | 0 |", "| async | 3 | 0 | 1 | 1 | 0 | 0 |"]
     # the same from the CSV's strings
     as_csv = [{k: str(v) for k, v in r.items()} for r in rows(cells)]
     assert scoreboard(as_csv) == board

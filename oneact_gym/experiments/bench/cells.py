@@ -80,6 +80,8 @@ class CellResult:
         outcomes: ``(training seed, scene seed) -> success`` of every pooled episode, so two
             cells of the same models and scenes can be compared pair by pair
             (:func:`compare_paired`).
+        episode_jerk: ``(training seed, scene seed) -> jerk_rms`` [m/s^3] of every pooled
+            episode with a finite value, for the paired jerk test (:func:`compare_jerk`).
     """
 
     task: str
@@ -96,6 +98,7 @@ class CellResult:
     paper: float | None
     outcomes: dict[tuple[int, int], bool] = field(default_factory=dict, repr=False)
     smoothness: dict[str, float] = field(default_factory=dict)
+    episode_jerk: dict[tuple[int, int], float] = field(default_factory=dict, repr=False)
 
     def to_row(self) -> dict[str, Any]:
         """A flat CSV row (rates in [0, 1], the paper's number in percent)."""
@@ -157,6 +160,12 @@ def aggregate(
             for s, r in per_seed.items()
             for scene, ok in zip(r.seeds, r.successes, strict=True)
         },
+        episode_jerk={
+            (int(s), int(scene)): float(j)
+            for s, r in per_seed.items()
+            for scene, j in zip(r.seeds, r.episode_smoothness.get("jerk_rms", ()), strict=False)
+            if math.isfinite(j)
+        },
     )
 
 
@@ -173,6 +182,21 @@ def compare_paired(a: CellResult, b: CellResult) -> tuple[int, int, int, float]:
     only_a = sum(a.outcomes[k] and not b.outcomes[k] for k in shared)
     only_b = sum(b.outcomes[k] and not a.outcomes[k] for k in shared)
     return len(shared), only_a, only_b, mcnemar_exact(only_a, only_b)
+
+
+def compare_jerk(a: CellResult, b: CellResult) -> tuple[int, int, int, float, float]:
+    """Paired sign test on RMS jerk: the (training seed, scene) pairs both cells have a
+    ``jerk_rms`` for. Returns ``(n_pairs, a_smoother, b_smoother, median a - b [m/s^3], p)``:
+    pairs where ``a``'s jerk is lower / higher than ``b``'s (ties, e.g. two rules that executed
+    the same targets, carry no information), the median paired difference (NaN without
+    pairs) and the exact two-sided sign-test p-value (the binomial of McNemar's test)."""
+    from oneact_gym.evaluation import mcnemar_exact
+
+    shared = sorted(a.episode_jerk.keys() & b.episode_jerk.keys())
+    diff = np.array([a.episode_jerk[k] - b.episode_jerk[k] for k in shared])
+    lower, higher = int((diff < 0).sum()), int((diff > 0).sum())
+    median = float(np.median(diff)) if len(diff) else math.nan
+    return len(shared), lower, higher, median, mcnemar_exact(lower, higher)
 
 
 def compare(a: CellResult, b: CellResult) -> str:

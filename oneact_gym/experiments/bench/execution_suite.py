@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from oneact_gym.evaluation.smoothness import smoothness_csv
 from oneact_gym.experiments.bench.cells import (
     CellResult,
     aggregate,
+    compare_jerk,
     compare_paired,
     smoothness_lines,
 )
@@ -364,6 +366,9 @@ def rows(cells: _Cells) -> list[dict[str, Any]]:
         n, only_a, only_b, p = (
             compare_paired(c, base) if base and rule != "none" else (0, 0, 0, 1.0)
         )
+        jn, smoother, rougher, jdiff, jp = (
+            compare_jerk(c, base) if base and rule != "none" else (0, 0, 0, math.nan, 1.0)
+        )
         out.append({
             "task": task, "n_demos": d, "perturbation": pert,
             "size": f"{size:g}", "rule": rule, "n_seeds": len(c.per_seed),
@@ -373,8 +378,22 @@ def rows(cells: _Cells) -> list[dict[str, Any]]:
             "only_rule": only_a, "only_none": only_b, "p_vs_none": f"{p:.4g}",
             "verdict_vs_none": "" if rule == "none" else _verdict(only_a, only_b, p),
             **smoothness_csv(c.smoothness),
+            "jerk_pairs_vs_none": jn, "jerk_diff_vs_none": _fmt(jdiff),
+            "jerk_p_vs_none": f"{jp:.4g}", "jerk_vs_none": "" if rule == "none" else
+            _jerk_verdict(smoother, rougher, jp),
         })  # fmt: skip
     return out
+
+
+def _fmt(x: float) -> str:
+    return "" if math.isnan(x) else f"{x:.4g}"
+
+
+def _jerk_verdict(smoother: int, rougher: int, p: float) -> str:
+    """``smoother`` / ``rougher`` than ``none`` where the paired sign test says so (p < 0.05)."""
+    if p >= 0.05:
+        return "same"
+    return "smoother" if smoother > rougher else "rougher"
 
 
 def markdown_report(cells: _Cells, suite: ExecutionSuite, wall_time_s: float) -> str:
@@ -425,19 +444,23 @@ def markdown_report(cells: _Cells, suite: ExecutionSuite, wall_time_s: float) ->
 def scoreboard(table: Sequence[Mapping[str, Any]]) -> list[str]:
     """Per rule, over every (task, demos, condition) cell of ``table`` (rows as :func:`rows`
     writes them, or read back from ``execution_results.csv``): how often it is ahead of / behind
-    ``none`` (paired, p < 0.05), and behind in the clean setting. Markdown lines."""
+    ``none`` (paired, p < 0.05), and behind in the clean setting; how often its RMS jerk is
+    below / above ``none``'s (paired sign test, p < 0.05; :func:`~oneact_gym.experiments.bench.
+    cells.compare_jerk`). Markdown lines."""
     counts: dict[str, list[int]] = {}
     for r in table:
         if r["rule"] == "none":
             continue
-        c = counts.setdefault(str(r["rule"]), [0, 0, 0, 0])
+        c = counts.setdefault(str(r["rule"]), [0, 0, 0, 0, 0, 0])
         c[0] += 1
         c[1] += r["verdict_vs_none"] == "ahead"
         c[2] += r["verdict_vs_none"] == "behind"
         c[3] += r["verdict_vs_none"] == "behind" and r["perturbation"] == "clean"
-    out = ["| rule | cells | ahead of none | behind none | behind none, clean |",
-           "|---|---|---|---|---|"]  # fmt: skip
-    out += [f"| {rule} | {n} | {a} | {b} | {bc} |" for rule, (n, a, b, bc) in counts.items()]
+        c[4] += r.get("jerk_vs_none", "") == "smoother"  # CSVs of earlier releases: no column
+        c[5] += r.get("jerk_vs_none", "") == "rougher"
+    out = ["| rule | cells | ahead of none | behind none | behind none, clean | smoother (jerk) "
+           "| rougher (jerk) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    out += [f"| {rule} | {' | '.join(str(x) for x in c)} |" for rule, c in counts.items()]
     return out
 
 
