@@ -16,7 +16,7 @@ and several drivers may fill one grid (a model's files are the same whoever comp
 from __future__ import annotations
 
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -180,22 +180,39 @@ def fill_grid(
     Raises:
         ImportError: Ray is not installed (one line with the install hint).
     """
-    ray = import_ray()
     out = Path(out)
+    pending = lambda task: pending_models(config, out, task)  # noqa: E731
+    return fill_models(_model_task, config, config, out, pending, "bench", progress_bar, say)
+
+
+def fill_models(
+    task_fn: Callable[..., dict[str, bytes]],
+    job: Any,
+    config: BenchConfig,
+    out: Path,
+    pending: Callable[[str], Sequence[tuple[int, int]]],
+    label: str,
+    progress_bar: bool,
+    say: Callable[[str], None],
+) -> dict[str, int]:
+    """One Ray task ``task_fn(job, task, n_demos, seed, data_ref, threads)`` per model that
+    ``pending(task)`` lists (each task's dataset augmented here once and put in the object
+    store), their files written under ``out`` as they finish (:func:`collect_model_tasks`);
+    returns ``{"submitted", "done"}`` models. ``label``: the log lines' prefix."""
+    ray = import_ray()
     threads = model_threads(config)
-    remote = ray.remote(_model_task).options(**model_resources(config, threads), max_retries=0)
+    remote = ray.remote(task_fn).options(**model_resources(config, threads), max_retries=0)
     refs: dict[Any, tuple[str, int, int]] = {}
     for task in config.tasks:
         data_dir, _ = task_dataset(config, out, task, progress_bar)
-        todo = pending_models(config, out, task)
+        todo = pending(task)
         if not todo:
             continue
         data_ref = ray.put(_folder_files(data_dir))
         for n_demos, seed in todo:
-            ref = remote.remote(config, task, n_demos, seed, data_ref, threads)
-            refs[ref] = (task, n_demos, seed)
-    say(f"[bench] ray: {len(refs)} model task(s) submitted")
-    done = collect_model_tasks(ray, refs, out, say, progress_bar, "bench models (ray)")
+            refs[remote.remote(job, task, n_demos, seed, data_ref, threads)] = (task, n_demos, seed)
+    say(f"[{label}] ray: {len(refs)} model task(s) submitted")
+    done = collect_model_tasks(ray, refs, out, say, progress_bar, f"{label} models (ray)")
     return {"submitted": len(refs), "done": done}
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from oneact_gym.experiments.bench.execution_models import early_steps
 from oneact_gym.experiments.bench.execution_suite import (
@@ -27,14 +26,10 @@ from oneact_gym.experiments.bench.execution_suite import (
     policy_variants,
     run_model_cells,
 )
-from oneact_gym.experiments.bench.grid import task_dataset
 from oneact_gym.experiments.bench.ray_bench import (
-    _folder_files,
     _quiet,
     _write_bytes,
-    collect_model_tasks,
-    model_resources,
-    model_threads,
+    fill_models,
     returned_files,
 )
 from oneact_gym.experiments.stages import (
@@ -43,7 +38,6 @@ from oneact_gym.experiments.stages import (
     read_json,
     settings_hash,
 )
-from oneact_gym.parallel.backend import import_ray
 
 __all__ = ["fill_suite", "pending_suite_models"]
 
@@ -125,22 +119,7 @@ def fill_suite(
     Raises:
         ImportError: Ray is not installed (one line with the install hint).
     """
-    ray = import_ray()
     out = Path(out)
-    cfg = suite.bench
-    threads = model_threads(cfg)
-    remote = ray.remote(_suite_model_task).options(**model_resources(cfg, threads),
-                                                   max_retries=0)  # fmt: skip
-    refs: dict[Any, tuple[str, int, int]] = {}
-    for task in cfg.tasks:
-        data_dir, _ = task_dataset(cfg, out, task, progress_bar)
-        todo = pending_suite_models(suite, out, task)
-        if not todo:
-            continue
-        data_ref = ray.put(_folder_files(data_dir))
-        for n_demos, seed in todo:
-            refs[remote.remote(suite, task, n_demos, seed, data_ref, threads)] = (task, n_demos,
-                                                                                  seed)  # fmt: skip
-    say(f"[execution] ray: {len(refs)} model task(s) submitted")
-    done = collect_model_tasks(ray, refs, out, say, progress_bar, "suite models (ray)")
-    return {"submitted": len(refs), "done": done}
+    pending = lambda task: pending_suite_models(suite, out, task)  # noqa: E731
+    return fill_models(_suite_model_task, suite, suite.bench, out, pending, "execution",
+                       progress_bar, say)  # fmt: skip
