@@ -12,7 +12,8 @@ construction and the first slow steps are not counted: samples/s = steps x batch
 is printed, so a slow moment of the machine hits every case alike. Cases change one thing:
 the batch size, torch's intra-op threads (``learn(torch_threads=)``), its inter-op threads
 (``torch.set_num_interop_threads``, settable once per process, hence ``--interop``), and
-``torch.compile`` of the network. The gather's share of a step is timed alone (``gather``).
+``torch.compile`` of the network, and ACT config fields (``-rtc10``: ``rtc_max_prefix=10``,
+the committed-prefix input of issue #28). The gather's share of a step is timed alone (``gather``).
 Figures depend on what else runs: the load average is printed; time on an idle machine.
 """
 
@@ -30,6 +31,9 @@ CASES: dict[str, dict] = {
     "b128-t1": dict(batch_size=128, threads=1),
     "b128-t2": dict(batch_size=128, threads=2),
     "b64-t1-compile": dict(batch_size=64, threads=1, compile=True),
+    # issue #28: the committed-prefix input of rtc against plain ACT, the main job's recipe
+    "b128-t1-rtc10": dict(batch_size=128, threads=1, act={"rtc_max_prefix": 10}),
+    "b128-t2-rtc10": dict(batch_size=128, threads=2, act={"rtc_max_prefix": 10}),
 }
 
 
@@ -39,8 +43,9 @@ def _train_seconds(dataset, case: dict, steps: int) -> float:
     from oneact_gym.policies import ActionChunkPolicy
 
     policy = ActionChunkPolicy.from_dataset(
-        dataset, preset="cpu", seed=0, device="cpu", batch_size=case["batch_size"]
-    )
+        dataset, preset="cpu", seed=0, device="cpu", batch_size=case["batch_size"],
+        **case.get("act", {}),
+    )  # fmt: skip
     if case.get("compile"):
         policy.model = torch.compile(policy.model)
     t0 = time.perf_counter()

@@ -4,7 +4,7 @@ Real-Time Chunking (Black et al. 2025) and its training-time variant condition t
 the actions that will be executed while it is being computed, so that it continues them rather
 than jumping. For ACT this needs a policy trained with the committed prefix as an input
 (``ACTConfig.rtc_max_prefix > 0``: ``d`` committed actions drawn per training sample, the loss on
-the rest of the chunk; ``d = 0`` is plain ACT) and this rule, which passes them.
+the whole chunk; ``d = 0`` is plain ACT) and this rule, which passes them.
 
 Each stream keeps its current chunk, entry ``j`` the action for tick ``t_c + j``. Every control
 tick:

@@ -382,21 +382,19 @@ class ActionChunkPolicy:
         target = self.processor.normalize("action", batch.action)
         aux_w = self.config.aux_scene_weight
         extra = {"return_aux": True} if aux_w > 0 else {}
-        mask = batch.is_pad
         P = self.config.rtc_max_prefix
         if P > 0 and use_posterior:  # training-time RTC: d committed actions per sample
-            B, H = target.shape[:2]
-            d = torch.randint(0, P + 1, (B,), device=target.device)
+            # the loss stays on every position: the committed ones are the first executed when
+            # no prefix is given (d = 0), and masking them starved those (62 % on push, #28)
+            d = torch.randint(0, P + 1, (target.shape[0],), device=target.device)
             extra = {**extra, "prefix": target[:, :P], "prefix_len": d}
-            committed = torch.arange(H, device=target.device)[None, :] < d[:, None]
-            mask = committed if mask is None else mask | committed  # loss on the rest
         if use_posterior:
             out = self.model(**inputs, actions=target, is_pad=batch.is_pad, **extra)
             kl = kl_divergence(out[1], out[2])
         else:
             out = self.model(**inputs, **extra)
             kl = out[0].new_zeros(())
-        l1 = masked_l1(out[0], target, mask)
+        l1 = masked_l1(out[0], target, batch.is_pad)
         losses = {"l1": l1, "kl": kl, "total": l1 + self.config.kl_weight * kl}
         if aux_w > 0 and out[3] is not None:
             scene = self.processor.normalize("scene", batch.scene)

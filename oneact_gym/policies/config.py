@@ -124,8 +124,8 @@ class ACTConfig:
             and joints alone. Needs cameras.
         rtc_max_prefix: training-time real-time chunking (#28): the decoder also reads the first
             ``d`` actions of the chunk (the actions already committed while the chunk is being
-            computed), ``d`` drawn uniformly from ``0 .. rtc_max_prefix`` per training sample,
-            and the L1 loss covers the rest of the chunk; 0 = off (plain ACT). At inference
+            computed), ``d`` drawn uniformly from ``0 .. rtc_max_prefix`` per training sample
+            (the L1 loss on the whole chunk); 0 = off (plain ACT). At inference
             :meth:`~oneact_gym.policies.ActionChunkPolicy.predict_chunk` takes the committed
             actions as ``prefix`` (the ``rtc`` execution mode passes them).
     """
