@@ -265,14 +265,14 @@ def test_lock_of_a_new_folder_is_cleaned_up_and_of_a_file_lies_beside_it(tmp_pat
 
 _FORKER = textwrap.dedent(
     """
-    import multiprocessing as mp, sys, time
+    import multiprocessing as mp, os, sys, time
     from oneact_gym._outputs import output_lock
-    def child():
+    def child():  # runs after the fork hooks: its pid on stdout says they are done
+        print(os.getpid(), flush=True)
         time.sleep(600)
     with output_lock(sys.argv[1]):
         p = mp.get_context("fork").Process(target=child, daemon=False)
         p.start()
-        print(p.pid, flush=True)
         time.sleep(600)
     """
 )
