@@ -131,6 +131,18 @@ def test_execution_suite_on_ray_equals_local(tmp_path, ray_address, capsys):
         sha = [json.loads((o / tag / "policy.json").read_text())["weights_sha256"]
                for o in (local, remote)]  # fmt: skip
         assert sha[0] == sha[1], tag
+    # cells missing, models done: the task gets the driver's models and only evaluates
+    for cell in (remote / "execution" / "push" / "d3_s0").glob("wallclock_*/*.json"):
+        cell.unlink()
+    def logs():  # TensorBoard files: a training on Ray sends new ones back
+        return sorted(p.relative_to(remote) for p in (remote / "runs").rglob("*") if p.is_file())
+
+    before = logs()
+    assert before  # the first Ray run trained, and its event files came back
+    assert main(["bench", *SUITE, "--out", str(remote), "--backend", "ray"]) == 0
+    assert "[execution] ray: 1 model task(s) submitted" in capsys.readouterr().out
+    assert logs() == before
+    assert (remote / "execution_results.csv").read_text() == csv_local
 
 
 @needs_ray

@@ -122,6 +122,24 @@ def returned_files(out: Path) -> dict[str, bytes]:
     return files
 
 
+def finished_models(out: Path, task: str, n_demos: int, seed: int) -> dict[str, bytes]:
+    """The files of the (task, demos, seed) model folders already in ``out`` (the model, its
+    early snapshot, its variants ``d<N>_s<seed>+...``), keyed as under ``out``, without training
+    checkpoints; a task writes them into its scratch folder, where the stage check takes each
+    one that is complete and current instead of training it again."""
+    root = out / "models" / task
+    name = f"d{n_demos}_s{seed}"
+    if not root.is_dir():
+        return {}
+    files = {}
+    for folder in sorted(root.iterdir()):
+        if folder.is_dir() and (folder.name == name or folder.name.startswith(name + "+")):
+            for rel, blob in _folder_files(folder).items():
+                if not any(p in _NOT_RETURNED for p in rel.split("/")):
+                    files[f"models/{task}/{folder.name}/{rel}"] = blob
+    return files
+
+
 def _folder_files(root: Path) -> dict[str, bytes]:
     """Every file under ``root`` -> its bytes, keyed by the path relative to ``root``."""
     return {
@@ -138,10 +156,12 @@ def _model_task(
     seed: int,
     data: dict[str, bytes],
     threads: int | None,
+    models: dict[str, bytes] | None = None,
 ) -> dict[str, bytes]:
     """Body of one model task: train + evaluate in a scratch folder, return the files made.
     ``threads``: the driver's ``--threads`` (``None``: none given), so that a model trains on
-    the same thread count, hence to the same weights, as the local bench."""
+    the same thread count, hence to the same weights, as the local bench. ``models``: the
+    driver's finished model files (:func:`finished_models`)."""
     from oneact_gym.policies.devices import set_torch_threads
     from oneact_gym.tasks import load_user_tasks
 
@@ -152,11 +172,13 @@ def _model_task(
         data_dir = out / "data" / task
         for rel, blob in data.items():
             _write_bytes(data_dir / rel, blob)
+        for rel, blob in (models or {}).items():
+            _write_bytes(out / rel, blob)
         with EvalEnvs(task, min(config.n_envs, config.episodes), config.env_kwargs()) as envs:
             _run_model(
                 config, out, task, n_demos, seed, config.variant_table(), envs, _quiet, False
             )
-        return returned_files(out)
+        return {k: v for k, v in returned_files(out).items() if (models or {}).get(k) != v}
 
 
 def _write_bytes(path: Path, blob: bytes) -> None:
@@ -195,9 +217,10 @@ def fill_models(
     progress_bar: bool,
     say: Callable[[str], None],
 ) -> dict[str, int]:
-    """One Ray task ``task_fn(job, task, n_demos, seed, data_ref, threads)`` per model that
-    ``pending(task)`` lists (each task's dataset augmented here once and put in the object
-    store), their files written under ``out`` as they finish (:func:`collect_model_tasks`);
+    """One Ray task ``task_fn(job, task, n_demos, seed, data_ref, threads, models)`` per model
+    that ``pending(task)`` lists (each task's dataset augmented here once and put in the object
+    store; ``models``: :func:`finished_models`, so a task whose model is done only evaluates),
+    their files written under ``out`` as they finish (:func:`collect_model_tasks`);
     returns ``{"submitted", "done"}`` models. ``label``: the log lines' prefix."""
     ray = import_ray()
     threads = model_threads(config)
@@ -210,7 +233,9 @@ def fill_models(
             continue
         data_ref = ray.put(_folder_files(data_dir))
         for n_demos, seed in todo:
-            refs[remote.remote(job, task, n_demos, seed, data_ref, threads)] = (task, n_demos, seed)
+            models = finished_models(out, task, n_demos, seed)
+            refs[remote.remote(job, task, n_demos, seed, data_ref, threads, models)] = (
+                task, n_demos, seed)  # fmt: skip
     say(f"[{label}] ray: {len(refs)} model task(s) submitted")
     done = collect_model_tasks(ray, refs, out, say, progress_bar, f"{label} models (ray)")
     return {"submitted": len(refs), "done": done}

@@ -89,8 +89,10 @@ def _suite_model_task(
     seed: int,
     data: dict[str, bytes],
     threads: int | None,
+    models: dict[str, bytes] | None = None,
 ) -> dict[str, bytes]:
-    """Body of one Ray task: the model and its cells in a scratch folder, the files made."""
+    """Body of one Ray task: the model and its cells in a scratch folder, the files made
+    (``models``: the driver's finished model files, used where current, as locally)."""
     from oneact_gym.policies.devices import set_torch_threads
     from oneact_gym.tasks import load_user_tasks
 
@@ -101,9 +103,11 @@ def _suite_model_task(
         out = Path(tmp)
         for rel, blob in data.items():
             _write_bytes(out / "data" / task / rel, blob)
+        for rel, blob in (models or {}).items():
+            _write_bytes(out / rel, blob)
         with EvalEnvs(task, min(cfg.n_envs, cfg.episodes), cfg.env_kwargs()) as envs:
             run_model_cells(suite, out, task, n_demos, seed, envs, _quiet, False)
-        return returned_files(out)
+        return {k: v for k, v in returned_files(out).items() if (models or {}).get(k) != v}
 
 
 def fill_suite(
