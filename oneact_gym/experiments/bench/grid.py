@@ -99,12 +99,14 @@ def table1_tasks() -> tuple[str, ...]:
 
 
 #: Training steps per task a grid trains with each ACT preset when no steps are given (``bench
-#: --steps``). ``cpu``: the main job's recipe (#29: batch 128 at lr 3e-4, ``run``'s 750 steps; stack
-#: twice that, as before): half the samples of the grid in docs/results.md section 2 (3000 / 3000 /
-#: 6000 steps at batch 64, lr 1e-4); ``cpu-pixels``: 100 push demos reach 92 % at 6000 steps,
-#: 54-64 % at 3000 (#13); ``paper``: 20000.
+#: --steps``). ``cpu``: the main job's recipe (#29: batch 128 at lr 3e-4, ``run``'s 750 steps, half
+#: the samples of the grid in docs/results.md section 2: 3000 steps at batch 64, lr 1e-4); stack
+#: 3000, the old grid's samples (6000 x 64): at 1500 every ensembled stack cell at 400 demos fell
+#: 34-48 points, at 3000 fixed k is back at 94 % (docs/results.md, "The cpu Table 1 grid with the
+#: new recipe"); ``cpu-pixels``: 100 push demos reach 92 % at 6000 steps, 54-64 % at 3000 (#13);
+#: ``paper``: 20000.
 PRESET_BENCH_STEPS: dict[str, dict[str, int]] = {
-    "cpu": {"push": 750, "pick_and_place": 750, "stack": 1500},
+    "cpu": {"push": 750, "pick_and_place": 750, "stack": 3000},
     "cpu-pixels": {"push": 6000, "pick_and_place": 6000, "stack": 12000},
     "paper": {"push": 20000, "pick_and_place": 20000, "stack": 20000},
 }
