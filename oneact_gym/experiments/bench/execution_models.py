@@ -57,11 +57,9 @@ def ensure_models(
     ``weak_policy`` is the same run at ``early_fraction`` of its ``steps`` (``model_dir/early``).
     ``act_overrides``: ACTConfig fields changed from the preset (the bench's, part of the keys).
     """
-    from oneact_gym.policies import ActionChunkPolicy, ChunkDataset
+    from oneact_gym.policies import ActionChunkPolicy
 
-    cameras = () if obs == "state" else None
-    ds = ChunkDataset.from_folder(data_dir, cameras=cameras, n_episodes=n_demos)
-    dataset_key = f"{ds.fingerprint()}:{n_demos}"
+    ds, dataset_key = _dataset(data_dir, n_demos, obs)
     early_dir = model_dir / "early"
     early = early_steps(steps, early_fraction)
     overrides = dict(act_overrides or {})
@@ -73,22 +71,11 @@ def ensure_models(
             write_json(early_dir / "stage.json", want_early)
 
     tag = model_dir.name
-    policy, tinfo = ensure_policy(
-        ds,
-        model_dir,
-        steps,
-        preset=preset,
-        seed=seed,
-        device=device,
-        tensorboard_log=tensorboard_log,
-        tb_log_name=f"{task}_{tag}",
-        progress_bar=progress_bar,
-        dataset_key=dataset_key,
-        act_overrides=overrides,
-        callback=snapshot,
-    )
-    trained = "cached" if tinfo["skipped"] else f"trained in {tinfo['wall_time_s']:.0f} s"
-    say(f"[execution] {task} {tag}: model {trained}")
+    policy = _ensure_model(
+        task, ds, dataset_key, model_dir, steps, preset=preset, seed=seed, device=device,
+        overrides=overrides, tensorboard_log=tensorboard_log, progress_bar=progress_bar,
+        say=say, callback=snapshot,
+    )  # fmt: skip
     if read_json(early_dir / "stage.json") == want_early and (early_dir / "policy.json").is_file():
         weak = ActionChunkPolicy.load(early_dir, device=device)
     else:
@@ -130,15 +117,46 @@ def ensure_variant_model(
     """The policy of one (task, demos, seed) trained with ``act_overrides`` (a mode's
     ``policy_config`` over the bench's own: ``rtc``'s prefix input), trained or loaded from
     ``model_dir``; same data, steps and seed as the plain model beside it."""
+    ds, dataset_key = _dataset(data_dir, n_demos, obs)
+    return _ensure_model(
+        task, ds, dataset_key, model_dir, steps, preset=preset, seed=seed, device=device,
+        overrides=dict(act_overrides), tensorboard_log=tensorboard_log,
+        progress_bar=progress_bar, say=say,
+    )  # fmt: skip
+
+
+def _dataset(data_dir: Path, n_demos: int, obs: str) -> tuple[Any, str]:
+    """The first ``n_demos`` episodes of ``data_dir`` (cameras unless ``obs`` is state) and the
+    dataset part of the models' stage keys."""
     from oneact_gym.policies import ChunkDataset
 
     cameras = () if obs == "state" else None
     ds = ChunkDataset.from_folder(data_dir, cameras=cameras, n_episodes=n_demos)
+    return ds, f"{ds.fingerprint()}:{n_demos}"
+
+
+def _ensure_model(
+    task: str,
+    ds: Any,
+    dataset_key: str,
+    model_dir: Path,
+    steps: int,
+    *,
+    preset: str,
+    seed: int,
+    device: str,
+    overrides: dict[str, Any],
+    tensorboard_log: Path | None,
+    progress_bar: bool,
+    say: Callable[[str], None],
+    callback: Callable[[dict[str, Any]], None] | None = None,
+) -> Any:
+    """One suite model trained (or loaded) at ``model_dir``, its cache line said."""
     policy, info = ensure_policy(
         ds, model_dir, steps, preset=preset, seed=seed, device=device,
         tensorboard_log=tensorboard_log, tb_log_name=f"{task}_{model_dir.name}",
-        progress_bar=progress_bar, dataset_key=f"{ds.fingerprint()}:{n_demos}",
-        act_overrides=dict(act_overrides),
+        progress_bar=progress_bar, dataset_key=dataset_key, act_overrides=overrides,
+        callback=callback,
     )  # fmt: skip
     trained = "cached" if info["skipped"] else f"trained in {info['wall_time_s']:.0f} s"
     say(f"[execution] {task} {model_dir.name}: model {trained}")

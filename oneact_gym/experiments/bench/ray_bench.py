@@ -162,23 +162,40 @@ def _model_task(
     ``threads``: the driver's ``--threads`` (``None``: none given), so that a model trains on
     the same thread count, hence to the same weights, as the local bench. ``models``: the
     driver's finished model files (:func:`finished_models`)."""
+
+    def work(out: Path, envs: EvalEnvs) -> None:
+        _run_model(config, out, task, n_demos, seed, config.variant_table(), envs, _quiet, False)
+
+    return in_scratch(config, task, data, threads, models, work)
+
+
+def in_scratch(
+    config: BenchConfig,
+    task: str,
+    data: dict[str, bytes],
+    threads: int | None,
+    models: dict[str, bytes] | None,
+    work: Callable[[Path, EvalEnvs], None],
+) -> dict[str, bytes]:
+    """What every Ray model task does around its ``work(out, envs)``: the driver's task modules
+    and thread count, a scratch folder holding the dataset and the driver's finished
+    ``models``, the task's evaluation envs; returns the files made or changed (the
+    :func:`returned_files` not sent in ``models``)."""
     from oneact_gym.policies.devices import set_torch_threads
     from oneact_gym.tasks import load_user_tasks
 
     load_user_tasks()  # the driver's --import modules and task entry points
     set_torch_threads(threads, config.device)
-    with tempfile.TemporaryDirectory(prefix="oneact-ray-bench-") as tmp:
+    sent = models or {}
+    with tempfile.TemporaryDirectory(prefix="oneact-ray-") as tmp:
         out = Path(tmp)
-        data_dir = out / "data" / task
         for rel, blob in data.items():
-            _write_bytes(data_dir / rel, blob)
-        for rel, blob in (models or {}).items():
+            _write_bytes(out / "data" / task / rel, blob)
+        for rel, blob in sent.items():
             _write_bytes(out / rel, blob)
         with EvalEnvs(task, min(config.n_envs, config.episodes), config.env_kwargs()) as envs:
-            _run_model(
-                config, out, task, n_demos, seed, config.variant_table(), envs, _quiet, False
-            )
-        return {k: v for k, v in returned_files(out).items() if (models or {}).get(k) != v}
+            work(out, envs)
+        return {k: v for k, v in returned_files(out).items() if sent.get(k) != v}
 
 
 def _write_bytes(path: Path, blob: bytes) -> None:

@@ -14,7 +14,6 @@ a local one.
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -28,9 +27,8 @@ from oneact_gym.experiments.bench.execution_suite import (
 )
 from oneact_gym.experiments.bench.ray_bench import (
     _quiet,
-    _write_bytes,
     fill_models,
-    returned_files,
+    in_scratch,
 )
 from oneact_gym.experiments.stages import (
     EvalEnvs,
@@ -93,21 +91,11 @@ def _suite_model_task(
 ) -> dict[str, bytes]:
     """Body of one Ray task: the model and its cells in a scratch folder, the files made
     (``models``: the driver's finished model files, used where current, as locally)."""
-    from oneact_gym.policies.devices import set_torch_threads
-    from oneact_gym.tasks import load_user_tasks
 
-    load_user_tasks()  # the driver's --import modules and task entry points
-    set_torch_threads(threads, suite.bench.device)
-    cfg = suite.bench
-    with tempfile.TemporaryDirectory(prefix="oneact-ray-suite-") as tmp:
-        out = Path(tmp)
-        for rel, blob in data.items():
-            _write_bytes(out / "data" / task / rel, blob)
-        for rel, blob in (models or {}).items():
-            _write_bytes(out / rel, blob)
-        with EvalEnvs(task, min(cfg.n_envs, cfg.episodes), cfg.env_kwargs()) as envs:
-            run_model_cells(suite, out, task, n_demos, seed, envs, _quiet, False)
-        return {k: v for k, v in returned_files(out).items() if (models or {}).get(k) != v}
+    def work(out: Path, envs: EvalEnvs) -> None:
+        run_model_cells(suite, out, task, n_demos, seed, envs, _quiet, False)
+
+    return in_scratch(suite.bench, task, data, threads, models, work)
 
 
 def fill_suite(
