@@ -2,14 +2,20 @@
 
     python benchmarks/steps_curve.py --data runs/push/data --out runs/curve
     python benchmarks/steps_curve.py --data D --out O --tag lr3e-4 --set lr=3e-4 --seeds 0 1
+    python benchmarks/steps_curve.py --data DP --out O --preset cpu-pixels --obs pixels \
+        --steps 3000,6000,9000 --modes none,adaptive+reset          # DP: augment --obs pixels
 
-One training per seed (the ``cpu`` preset with ``--set`` overrides, the main job's stage code
-:func:`~oneact_gym.experiments.stages.ensure_policy`), stopped at every step count of
-``--steps`` in turn: the policy saved there is evaluated, then training resumes from its
-checkpoint to the next count. The ``cpu`` preset's learning rate is constant, so the policy at
-step ``s`` is the one ``oneact-gym run --steps s`` trains (same data, seed and batches). Each
-evaluation is the main job's: the five ensembling modes (``--modes``) on the same 50 seeded
-scenes (seeds 200000...). Resumable: a step count whose results are in ``OUT`` is not redone.
+
+One training per seed (``--preset``, the ``cpu`` preset by default, with ``--set``
+overrides, the main job's stage code :func:`~oneact_gym.experiments.stages.ensure_policy`),
+stopped at every step count of ``--steps`` in turn: the policy saved there is evaluated, then
+training resumes from its checkpoint to the next count. The ``cpu`` and ``cpu-pixels``
+presets' learning rate is constant, so the policy at step ``s`` is the one ``oneact-gym run
+--steps s`` trains (same data, seed and batches). ``--obs pixels`` trains and evaluates from
+the two cameras (the dataset must hold images of ``--image-size``, e.g. ``oneact-gym augment
+--obs pixels --image-size 64``). Each evaluation is the main job's: the ensembling modes
+(``--modes``) on the same 50 seeded scenes (seeds 200000...). Resumable: a step count whose
+results are in ``OUT`` is not redone.
 
 Writes ``OUT/curve.csv`` (tag, seed, steps, mode, success, n, Wilson 95 % interval, best
 val/l1, training seconds so far) and ``OUT/episodes.csv`` (the per-scene outcomes, for paired
@@ -36,7 +42,16 @@ def _parse_set(items: list[str]) -> dict:
 
 
 def curve_point(
-    dataset, model_dir: Path, steps: int, seed: int, overrides: dict, task: str, modes, episodes
+    dataset,
+    model_dir: Path,
+    steps: int,
+    seed: int,
+    overrides: dict,
+    task: str,
+    modes,
+    episodes,
+    preset: str = "cpu",
+    env_kwargs: dict | None = None,
 ) -> tuple[dict, float, float]:
     """Train to ``steps`` (resuming), evaluate; ``(results, best val/l1, train seconds)``."""
     from oneact_gym.evaluation.envs import EvalEnvs, eval_env_kwargs
@@ -45,12 +60,12 @@ def curve_point(
 
     t0 = time.perf_counter()
     policy, _ = ensure_policy(
-        dataset, model_dir, steps, preset="cpu", seed=seed, device="cpu", progress_bar=False,
+        dataset, model_dir, steps, preset=preset, seed=seed, device="cpu", progress_bar=False,
         dataset_key=f"{dataset.fingerprint()}:{dataset.n_episodes}", act_overrides=overrides,
     )  # fmt: skip
     train_s = time.perf_counter() - t0
     val = policy.train_result.best_val_l1 if policy.train_result else float("nan")
-    with EvalEnvs(task, 4, eval_env_kwargs("state", 96, None)) as envs:
+    with EvalEnvs(task, 4, env_kwargs or eval_env_kwargs("state", 96, None)) as envs:
         results = evaluate_variants(
             policy, {m: (m, {}) for m in modes}, envs, model_dir.parent / f"eval_{steps}",
             weights=weights_key(model_dir), episodes=episodes,
@@ -60,10 +75,13 @@ def curve_point(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", required=True, help="state dataset folder")
+    parser.add_argument("--data", required=True, help="dataset folder (oneact-gym augment)")
     parser.add_argument("--out", required=True)
     parser.add_argument("--task", default="push")
-    parser.add_argument("--tag", default="cpu")
+    parser.add_argument("--tag", default=None, help="row label (default: the preset)")
+    parser.add_argument("--preset", default="cpu", help="ACT preset (cpu, cpu-pixels, paper)")
+    parser.add_argument("--obs", default="state", choices=("state", "pixels"))
+    parser.add_argument("--image-size", type=int, default=64, help="camera image side [px]")
     parser.add_argument("--set", nargs="*", default=[], help="ACTConfig KEY=JSON overrides")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--steps", default="250,500,750,1000,1250,1500,2000")
@@ -73,14 +91,19 @@ def main() -> None:
 
     import torch
 
+    from oneact_gym.envs.cameras import CAMERA_NAMES
+    from oneact_gym.evaluation.envs import eval_env_kwargs
     from oneact_gym.policies import ChunkDataset
 
     torch.set_num_threads(1)
+    args.tag = args.tag or args.preset
+    pixels = args.obs == "pixels"
+    env_kwargs = eval_env_kwargs(args.obs, args.image_size if pixels else 96, None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     overrides = _parse_set(args.set)
     modes = args.modes.split(",")
-    dataset = ChunkDataset.from_folder(args.data, cameras=())
+    dataset = ChunkDataset.from_folder(args.data, cameras=CAMERA_NAMES if pixels else ())
     curve, episodes = out / "curve.csv", out / "episodes.csv"
     done = set()
     if curve.is_file():
@@ -93,8 +116,9 @@ def main() -> None:
             if (args.tag, seed, steps) in done:
                 continue
             results, val, train_s = curve_point(
-                dataset, model_dir, steps, seed, overrides, args.task, modes, args.episodes
-            )
+                dataset, model_dir, steps, seed, overrides, args.task, modes, args.episodes,
+                args.preset, env_kwargs,
+            )  # fmt: skip
             train_total += train_s
             new_c, new_e = not curve.is_file(), not episodes.is_file()
             with curve.open("a", newline="") as fc, episodes.open("a", newline="") as fe:

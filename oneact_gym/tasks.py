@@ -79,7 +79,10 @@ class TaskSpec:
             instead of the paper's uniform scale, so the hand's contact offset behind the block
             and its heights keep their recorded size (``()``: the paper's warp everywhere).
         train_steps_scale: the preset's default training steps are multiplied by this for the
-            task when ``run`` / ``train`` get no ``--steps`` (a harder task trains longer).
+            task when ``run`` / ``train`` / ``bench`` get no ``--steps`` (a harder task trains
+            longer).
+        train_steps: measured training steps of this task per ACT preset name; a preset named
+            here takes these steps instead of its default times :attr:`train_steps_scale`.
     """
 
     name: str
@@ -96,6 +99,7 @@ class TaskSpec:
     description: str = ""
     push_segments: tuple[str, ...] = ()
     train_steps_scale: float = 1.0
+    train_steps: Mapping[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.name or not self.name.isidentifier():
@@ -113,6 +117,13 @@ class TaskSpec:
             raise ValueError(f"TaskSpec({self.name!r}): record_steps >= 2, max_episode_steps >= 1")
         if not (isinstance(self.train_steps_scale, int | float) and self.train_steps_scale > 0):
             raise ValueError(f"TaskSpec({self.name!r}).train_steps_scale must be > 0")
+        bad = {
+            k: v
+            for k, v in dict(self.train_steps).items()
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1
+        }
+        if bad:
+            raise ValueError(f"TaskSpec({self.name!r}).train_steps must be integers >= 1: {bad}")
         if any(b not in self.bodies for b in self.push_segments):
             raise ValueError(f"TaskSpec({self.name!r}).push_segments must name bodies")
         if ":" not in self.entry_point:
@@ -123,9 +134,12 @@ class TaskSpec:
         """The bodies a demonstration anchors to, in the order the hand reaches them."""
         return self.bodies
 
-    def default_train_steps(self, preset_steps: int) -> int:
-        """Training steps for this task when none are given: ``preset_steps`` (the preset's
-        default) times :attr:`train_steps_scale`, rounded."""
+    def default_train_steps(self, preset_steps: int, preset: str | None = None) -> int:
+        """Training steps for this task when none are given: :attr:`train_steps` of ``preset``
+        where it names the preset, else ``preset_steps`` (the preset's default) times
+        :attr:`train_steps_scale`, rounded."""
+        if preset is not None and preset in self.train_steps:
+            return int(self.train_steps[preset])
         return max(1, round(preset_steps * self.train_steps_scale))
 
     @property
@@ -391,6 +405,10 @@ _BUILTIN: tuple[TaskSpec, ...] = (
         max_episode_steps=200,
         bundled_demo="stack.json",
         description="Panda (PyBullet) stacks two blocks on their goals",
+        # cpu: at 1500 steps every ensembled cell at 400 demos fell 34-48 points against the old
+        # recipe, at 3000 they are 88-100 % (docs/results.md, "The cpu Table 1 grid with the new
+        # recipe"); cpu-pixels: twice the push steps (#13)
+        train_steps={"cpu": 3000, "cpu-pixels": 12000},
     ),
 )
 

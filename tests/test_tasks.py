@@ -92,3 +92,23 @@ def test_default_training_steps_scale_per_task():
     assert RunConfig(task="fetch_pick_and_place").steps == cpu
     with pytest.raises(ValueError, match="train_steps_scale must be > 0"):
         dataclasses.replace(get_task("push"), train_steps_scale=0)
+
+
+def test_a_task_s_own_steps_per_preset_win_over_the_scale():
+    """stack names its measured steps for the cpu presets: ``run``, ``train`` and ``bench``
+    (PRESET_BENCH_STEPS) train what it names; other presets keep default x scale."""
+    from oneact_gym.experiments.bench.grid import PRESET_BENCH_STEPS
+    from oneact_gym.experiments.run import RunConfig
+    from oneact_gym.policies.config import PRESET_DEFAULT_STEPS
+
+    stack = get_task("stack")
+    assert stack.default_train_steps(750, "cpu") == 3000
+    assert stack.default_train_steps(25000, "paper") == 25000
+    assert stack.default_train_steps(750) == 750  # no preset named: the scale
+    assert RunConfig(task="stack").steps == 3000
+    assert RunConfig(task="push").steps == PRESET_DEFAULT_STEPS["cpu"]
+    assert PRESET_BENCH_STEPS["cpu"]["stack"] == RunConfig(task="stack").steps
+    assert PRESET_BENCH_STEPS["cpu-pixels"]["stack"] == stack.train_steps["cpu-pixels"]
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="train_steps must be integers >= 1"):
+            dataclasses.replace(get_task("push"), train_steps={"cpu": bad})

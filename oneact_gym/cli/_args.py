@@ -395,13 +395,19 @@ def backend_session(args: argparse.Namespace) -> Any:
 
 
 def steps_scale_note() -> str:
-    """``"; x2 for fetch_push"``: the tasks whose default training steps are scaled (help text)."""
+    """``"; x2 for fetch_push; stack: cpu 3000, cpu-pixels 12000"``: the tasks whose default
+    training steps differ from the preset's (help text)."""
     from oneact_gym.tasks import TASKS
 
     scaled = [
         f"x{t.train_steps_scale:g} for {t.name}" for t in TASKS.values() if t.train_steps_scale != 1
     ]
-    return "; " + ", ".join(scaled) if scaled else ""
+    own = [
+        f"{t.name}: " + ", ".join(f"{p} {n}" for p, n in t.train_steps.items())
+        for t in TASKS.values()
+        if t.train_steps
+    ]
+    return "".join("; " + part for part in (", ".join(scaled), *own) if part)
 
 
 def execution_modes(text: str) -> tuple[str, ...]:

@@ -189,7 +189,7 @@ def _default_steps(data: Path, preset: str) -> int:
     from oneact_gym.tasks import get_task
 
     task = get_task(read_meta(data)["task"])
-    return task.default_train_steps(PRESET_DEFAULT_STEPS[preset])
+    return task.default_train_steps(PRESET_DEFAULT_STEPS[preset], preset)
 
 
 def _resume(args: argparse.Namespace, out: Path, data: Path) -> tuple[Any, int, int]:

@@ -88,7 +88,8 @@ class RunConfig:
         preset: ACT preset (``None``: ``"cpu"`` for state; for pixels ``"paper"`` where CUDA is
             available, else ``"cpu-pixels"``: :func:`oneact_gym.policies.config.default_preset`).
         steps: training steps (``None``: the preset's default times the task's
-            ``train_steps_scale``, :meth:`~oneact_gym.tasks.TaskSpec.default_train_steps`).
+            ``train_steps_scale`` or the task's own steps for the preset,
+            :meth:`~oneact_gym.tasks.TaskSpec.default_train_steps`).
         modes: execution modes to evaluate (names of :mod:`oneact_gym.execution.registry`;
             a mode that needs a weak policy, ``bid``, gets the run's snapshot at 20 % of the
             steps).
@@ -172,7 +173,9 @@ class RunConfig:
         if self.steps is None:
             from oneact_gym.tasks import get_task
 
-            self.steps = get_task(self.task).default_train_steps(PRESET_DEFAULT_STEPS[self.preset])
+            self.steps = get_task(self.task).default_train_steps(
+                PRESET_DEFAULT_STEPS[self.preset], self.preset
+            )
         if self.k_pos is None:
             self.k_pos = EVAL_K_POS
         if not (

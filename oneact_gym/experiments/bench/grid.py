@@ -98,17 +98,30 @@ def table1_tasks() -> tuple[str, ...]:
     return tuple(t for t in task_names() if t in in_paper)
 
 
+_PANDA_TASKS = ("push", "pick_and_place", "stack")
+
+
+def _task_steps(preset: str) -> dict[str, int]:
+    """The Panda tasks' training steps with ``preset`` where ``--steps`` is not given: what
+    ``run`` trains (:meth:`~oneact_gym.tasks.TaskSpec.default_train_steps`)."""
+    from oneact_gym.policies.config import PRESET_DEFAULT_STEPS
+    from oneact_gym.tasks import get_task
+
+    steps = PRESET_DEFAULT_STEPS[preset]
+    return {t: get_task(t).default_train_steps(steps, preset) for t in _PANDA_TASKS}
+
+
 #: Training steps per task a grid trains with each ACT preset when no steps are given (``bench
-#: --steps``). ``cpu``: the main job's recipe (#29: batch 128 at lr 3e-4, ``run``'s 750 steps, half
-#: the samples of the grid in docs/results.md section 2: 3000 steps at batch 64, lr 1e-4); stack
-#: 3000, the old grid's samples (6000 x 64): at 1500 every ensembled stack cell at 400 demos fell
-#: 34-48 points, at 3000 fixed k is back at 94 % (docs/results.md, "The cpu Table 1 grid with the
-#: new recipe"); ``cpu-pixels``: 100 push demos reach 92 % at 6000 steps, 54-64 % at 3000 (#13);
-#: ``paper``: 20000.
+#: --steps``). ``cpu`` and ``cpu-pixels``: the main job's (``run``'s) steps, so the grid's models
+#: are the main job's models: ``cpu`` 750 (#29: batch 128 at lr 3e-4), stack 3000 (the task's
+#: own, :attr:`~oneact_gym.tasks.TaskSpec.train_steps`: at 1500 every ensembled stack cell at 400
+#: demos fell 34-48 points, docs/results.md, "The cpu Table 1 grid with the new recipe");
+#: ``cpu-pixels`` 6000 (100 push demos reach 92 % at 6000 steps, 54-64 % at 3000, #13), stack
+#: 12000; ``paper``: 20000.
 PRESET_BENCH_STEPS: dict[str, dict[str, int]] = {
-    "cpu": {"push": 750, "pick_and_place": 750, "stack": 3000},
-    "cpu-pixels": {"push": 6000, "pick_and_place": 6000, "stack": 12000},
-    "paper": {"push": 20000, "pick_and_place": 20000, "stack": 20000},
+    "cpu": _task_steps("cpu"),
+    "cpu-pixels": _task_steps("cpu-pixels"),
+    "paper": dict.fromkeys(_PANDA_TASKS, 20000),
 }
 
 
