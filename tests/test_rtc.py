@@ -184,3 +184,59 @@ def test_a_policy_without_the_prefix_input_refuses_one_in_one_line(rtc_policy):
     obs = _policy_obs(plain, 1)
     with pytest.raises(ValueError, match="rtc_max_prefix=0"):
         plain.predict_chunk(obs, prefix=np.zeros((1, 2, 4)))
+
+
+def test_the_prefix_training_options_are_validated():
+    for field, bad in (("rtc_prefix_dropout", -0.1), ("rtc_prefix_dropout", 1.5),
+                       ("rtc_prefix_noise", -1.0), ("rtc_prefix_noise", float("nan")),
+                       ("rtc_mask_prefix_loss", 1)):  # fmt: skip
+        with pytest.raises(ValueError, match=field):
+            ACTConfig(**SMALL, rtc_max_prefix=4, **{field: bad})
+    with pytest.raises(ValueError, match="need rtc_max_prefix > 0"):
+        ACTConfig(**SMALL, rtc_prefix_dropout=0.5)
+
+
+def _training_inputs(rtc_policy, **options):
+    """(prefix, prefix_len, loss padding, target) of one batch under ``options``."""
+    _, data = rtc_policy
+    policy = ActionChunkPolicy.from_dataset(data, preset="cpu", rtc_max_prefix=4, **SMALL,
+                                            **options)  # fmt: skip
+    target = torch.randn(64, H, 4)
+    pad = torch.zeros(64, H, dtype=torch.bool)
+    pad[:, -1] = True
+    torch.manual_seed(3)
+    extra, loss_pad = policy._rtc_training_inputs(target, pad, {})
+    return extra["prefix"], extra["prefix_len"], loss_pad, target, pad
+
+
+def test_prefix_dropout_noise_and_the_masked_loss_do_what_they_say(rtc_policy):
+    prefix, d, loss_pad, target, pad = _training_inputs(rtc_policy)
+    torch.testing.assert_close(prefix, target[:, :4], rtol=0, atol=0)  # the demo's actions
+    assert set(d.tolist()) <= {0, 1, 2, 3, 4} and len(set(d.tolist())) > 1
+    assert torch.equal(loss_pad, pad)  # every position in the loss
+    # with no option set only d is drawn: the random stream of a plain rtc model is unchanged
+    torch.manual_seed(3)
+    torch.testing.assert_close(d, torch.randint(0, 5, (64,)), rtol=0, atol=0)
+
+    _, d_all, _, _, _ = _training_inputs(rtc_policy, rtc_prefix_dropout=1.0)
+    assert d_all.eq(0).all()
+    _, d_half, _, _, _ = _training_inputs(rtc_policy, rtc_prefix_dropout=0.5)
+    assert 0.45 < d_half.eq(0).float().mean() < 0.85  # 0.5 + 0.5 / 5 expected
+
+    noisy, _, _, target, _ = _training_inputs(rtc_policy, rtc_prefix_noise=0.3)
+    noise = noisy - target[:, :4]
+    assert 0.2 < float(noise.std()) < 0.4 and abs(float(noise.mean())) < 0.05
+
+    _, d, masked, _, pad = _training_inputs(rtc_policy, rtc_mask_prefix_loss=True)
+    pos = torch.arange(H)[None, :]
+    assert torch.equal(masked, pad | (pos < d[:, None]))
+    assert masked.sum() > pad.sum()  # some committed positions left out
+
+
+def test_a_masked_prefix_policy_trains(rtc_policy):
+    _, data = rtc_policy
+    policy = ActionChunkPolicy.from_dataset(data, preset="cpu", rtc_max_prefix=4, **SMALL,
+                                            rtc_prefix_dropout=0.5, rtc_prefix_noise=0.1,
+                                            rtc_mask_prefix_loss=True)  # fmt: skip
+    policy.learn(data, 10, progress_bar=False, tensorboard_log=None)
+    assert policy.num_timesteps == 10 and np.isfinite(policy.train_result.best_val_l1)

@@ -128,6 +128,14 @@ class ACTConfig:
             (the L1 loss on the whole chunk); 0 = off (plain ACT). At inference
             :meth:`~oneact_gym.policies.ActionChunkPolicy.predict_chunk` takes the committed
             actions as ``prefix`` (the ``rtc`` execution mode passes them).
+        rtc_prefix_dropout: probability [0, 1] that a training sample gets no prefix (``d =
+            0``) whatever its draw, so the chunk's first actions are also learnt from the
+            observation alone (``rtc_max_prefix > 0`` only).
+        rtc_prefix_noise: standard deviation of Gaussian noise added to the committed prefix in
+            training, in normalised action units (the processor's action statistics; 0 = off):
+            at inference the prefix is the policy's own older plan, not the demo's actions.
+        rtc_mask_prefix_loss: leave the committed positions out of the L1 loss (Black et al.'s
+            choice: they are given, not predicted); ``False``: the loss is on every position.
     """
 
     chunk_size: int = 25
@@ -158,6 +166,30 @@ class ACTConfig:
     random_shift: int = 0
     aux_scene_weight: float = 0.0
     rtc_max_prefix: int = 0
+    rtc_prefix_dropout: float = 0.0
+    rtc_prefix_noise: float = 0.0
+    rtc_mask_prefix_loss: bool = False
+
+    def _check_rtc_training(self) -> None:
+        """The training options of the committed prefix (``rtc_*``)."""
+        _check_real("rtc_prefix_dropout", self.rtc_prefix_dropout)
+        _check_real("rtc_prefix_noise", self.rtc_prefix_noise)
+        if not 0.0 <= self.rtc_prefix_dropout <= 1.0:
+            raise ValueError(f"rtc_prefix_dropout must be in [0, 1], got {self.rtc_prefix_dropout}")
+        if not (math.isfinite(self.rtc_prefix_noise) and self.rtc_prefix_noise >= 0):
+            raise ValueError(
+                f"rtc_prefix_noise must be finite and >= 0, got {self.rtc_prefix_noise}"
+            )
+        if not isinstance(self.rtc_mask_prefix_loss, bool):
+            raise ValueError(
+                f"rtc_mask_prefix_loss must be true or false, got {self.rtc_mask_prefix_loss!r}"
+            )
+        used = self.rtc_prefix_dropout > 0 or self.rtc_prefix_noise > 0 or self.rtc_mask_prefix_loss
+        if used and self.rtc_max_prefix == 0:
+            raise ValueError(
+                "rtc_prefix_dropout / rtc_prefix_noise / rtc_mask_prefix_loss train the committed "
+                "prefix input: they need rtc_max_prefix > 0"
+            )
 
     def __post_init__(self) -> None:
         # normalise container types first so JSON round trips compare equal
@@ -238,6 +270,7 @@ class ACTConfig:
             raise ValueError(
                 f"rtc_max_prefix must be an integer in [0, chunk_size={self.chunk_size}), got {p!r}"
             )
+        self._check_rtc_training()
         if self.aux_scene_weight > 0 and not self.cameras:
             raise ValueError(
                 "aux_scene_weight > 0 predicts the scene from the camera images: it needs "
