@@ -12,7 +12,7 @@ from oneact_gym.execution.registry import get_mode, make_executor
 from oneact_gym.execution.rtc import RTCQueue
 from oneact_gym.execution.wallclock import wall_clock_executor
 from oneact_gym.policies import ACTConfig, ActionChunkPolicy
-from oneact_gym.policies.act import ACTModel
+from oneact_gym.policies.act import ACTModel, rtc_training_inputs
 from oneact_gym.policies.synthetic import write_synthetic_dataset
 
 H = 8
@@ -205,8 +205,8 @@ def _training_inputs(rtc_policy, **options):
     pad = torch.zeros(64, H, dtype=torch.bool)
     pad[:, -1] = True
     torch.manual_seed(3)
-    extra, loss_pad = policy._rtc_training_inputs(target, pad, {})
-    return extra["prefix"], extra["prefix_len"], loss_pad, target, pad
+    prefix, d, loss_pad = rtc_training_inputs(policy.config, target, pad)
+    return prefix, d, loss_pad, target, pad
 
 
 def test_prefix_dropout_noise_and_the_masked_loss_do_what_they_say(rtc_policy):

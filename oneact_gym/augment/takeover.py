@@ -149,6 +149,24 @@ def _episode(env: Any, student: Any, teacher: Any, seed: int, t0: int, hold: int
     )  # fmt: skip
 
 
+def _open_folder(
+    source: Path, out: Path, meta: dict[str, Any], want: dict[str, Any]
+) -> dict[str, Any]:
+    """``out``'s meta: read back when it holds a takeover dataset of ``want``'s settings (else
+    refused), or made with the source's episodes linked in."""
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / "meta.json").is_file():
+        mine = read_meta(out)
+        if mine.get("takeover", {}).get("settings") != want:
+            raise DatasetError(f"{out}: holds another dataset; choose a new folder")
+        return mine
+    mine = {**meta, "takeover": {"settings": want, "attempts": 0},
+            "n_episodes": int(want["n_source"])}  # fmt: skip
+    _link_source(source, out, int(want["n_source"]))
+    write_meta(out, mine)
+    return mine
+
+
 @writes_output("out")
 def takeover_dataset(
     source: str | os.PathLike,
@@ -188,8 +206,8 @@ def takeover_dataset(
         progress_bar: show a tqdm bar.
     """
     from oneact_gym._progress import progress
+    from oneact_gym.execution.registry import make_executor
     from oneact_gym.tasks import get_task
-    from oneact_gym.wrappers import TemporalEnsembleWrapper
 
     t_start = time.perf_counter()
     source, out = Path(source), Path(out)
@@ -201,22 +219,13 @@ def takeover_dataset(
     n_source = int(meta["n_episodes"])
     want = {"source": str(source.resolve()), "n_source": n_source, "seed": int(seed),
             "mode": mode, "hold_steps": int(hold_steps)}  # fmt: skip
-    out.mkdir(parents=True, exist_ok=True)
-    if (out / "meta.json").is_file():
-        mine = read_meta(out)
-        if mine.get("takeover", {}).get("settings") != want:
-            raise DatasetError(f"{out}: holds another dataset; choose a new folder")
-    else:
-        mine = {**meta, "takeover": {"settings": want, "attempts": 0}, "n_episodes": n_source}
-        _link_source(source, out, n_source)
-        write_meta(out, mine)
+    mine = _open_folder(source, out, meta, want)
     have = int(mine["n_episodes"]) - n_source
     task = get_task(meta["task"])
     top = int(task.record_steps if max_takeover_tick is None else max_takeover_tick)
     limit = 5 * n_episodes if max_attempts is None else int(max_attempts)
     env = _make_env(meta, dict(env_kwargs or {}))
-    s_exec = TemporalEnsembleWrapper(student, mode=mode)
-    t_exec = TemporalEnsembleWrapper(teacher, mode=mode)
+    s_exec, t_exec = make_executor(mode, student), make_executor(mode, teacher)
     bar = None
     if progress_bar:
         bar = progress(total=n_episodes, initial=have, desc="takeover", unit="ep")

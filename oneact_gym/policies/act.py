@@ -95,6 +95,32 @@ def masked_l1(pred: Tensor, target: Tensor, is_pad: Tensor) -> Tensor:
     return (torch.abs(pred - target) * valid).sum() / n.clamp_min(1.0)
 
 
+def rtc_training_inputs(
+    config: ACTConfig, target: Tensor, is_pad: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Training-time RTC's inputs for a batch of normalised target chunks ``(B, H, A)``.
+
+    ``d`` committed actions per sample, drawn uniformly in ``0 .. rtc_max_prefix`` (``0`` with
+    probability ``rtc_prefix_dropout``), taken from the target chunk with ``rtc_prefix_noise``
+    added. Returns ``(prefix (B, P, A), prefix_len d (B,), loss padding (B, H))``: the padding
+    holds the committed positions too with ``rtc_mask_prefix_loss``. The options draw random
+    numbers only when set, so a model trained without them keeps its weights.
+    """
+    P, B = config.rtc_max_prefix, target.shape[0]
+    d = torch.randint(0, P + 1, (B,), device=target.device)
+    if config.rtc_prefix_dropout > 0:
+        drop = torch.rand(B, device=target.device) < config.rtc_prefix_dropout
+        d = torch.where(drop, torch.zeros_like(d), d)
+    prefix = target[:, :P]
+    if config.rtc_prefix_noise > 0:
+        prefix = prefix + config.rtc_prefix_noise * torch.randn_like(prefix)
+    loss_pad = is_pad
+    if config.rtc_mask_prefix_loss:
+        pos = torch.arange(target.shape[1], device=target.device)
+        loss_pad = is_pad | (pos[None, :] < d[:, None])
+    return prefix, d, loss_pad
+
+
 def kl_divergence(mu: Tensor, logvar: Tensor) -> Tensor:
     """KL(N(mu, exp(logvar)) || N(0, 1)), summed over latent dims, averaged over the batch."""
     return (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(dim=1).mean()

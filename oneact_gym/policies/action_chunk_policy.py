@@ -35,7 +35,7 @@ from oneact_gym._version import __version__
 from oneact_gym.envs.spaces import is_batched_observation
 from oneact_gym.envs.spaces import observation_space as policy_space
 from oneact_gym.policies._policy_check import check_policy_record
-from oneact_gym.policies.act import ACTModel, kl_divergence, masked_l1
+from oneact_gym.policies.act import ACTModel, kl_divergence, masked_l1, rtc_training_inputs
 from oneact_gym.policies.checkpoint import Checkpoint, load_checkpoint
 from oneact_gym.policies.config import ACTConfig, make_config
 from oneact_gym.policies.dataset import ChunkBatch, ChunkDataset
@@ -366,30 +366,6 @@ class ActionChunkPolicy:
         """Normalised network inputs of a (device-resident) training batch."""
         return self.processor.batch_inputs(batch)
 
-    def _rtc_training_inputs(
-        self, target: Tensor, is_pad: Tensor, extra: dict[str, Any]
-    ) -> tuple[dict[str, Any], Tensor]:
-        """Training-time RTC: ``d`` committed actions per sample, drawn uniformly in ``0 ..
-        rtc_max_prefix`` (``0`` with probability ``rtc_prefix_dropout``), taken from the target
-        chunk with ``rtc_prefix_noise`` added; returns the model's extra inputs and the padding
-        mask of the loss (the committed positions too with ``rtc_mask_prefix_loss``). The
-        options draw random numbers only when set, so a model trained without them keeps its
-        weights."""
-        cfg, P = self.config, self.config.rtc_max_prefix
-        B = target.shape[0]
-        d = torch.randint(0, P + 1, (B,), device=target.device)
-        if cfg.rtc_prefix_dropout > 0:
-            drop = torch.rand(B, device=target.device) < cfg.rtc_prefix_dropout
-            d = torch.where(drop, torch.zeros_like(d), d)
-        prefix = target[:, :P]
-        if cfg.rtc_prefix_noise > 0:
-            prefix = prefix + cfg.rtc_prefix_noise * torch.randn_like(prefix)
-        loss_pad = is_pad
-        if cfg.rtc_mask_prefix_loss:
-            pos = torch.arange(target.shape[1], device=target.device)
-            loss_pad = is_pad | (pos[None, :] < d[:, None])
-        return {**extra, "prefix": prefix, "prefix_len": d}, loss_pad
-
     def compute_loss(self, batch: ChunkBatch, use_posterior: bool = True) -> dict[str, Tensor]:
         """ACT's loss on a batch: masked L1 on normalised actions + ``kl_weight`` * KL.
 
@@ -407,8 +383,9 @@ class ActionChunkPolicy:
         aux_w = self.config.aux_scene_weight
         extra = {"return_aux": True} if aux_w > 0 else {}
         loss_pad = batch.is_pad
-        if self.config.rtc_max_prefix > 0 and use_posterior:
-            extra, loss_pad = self._rtc_training_inputs(target, batch.is_pad, extra)
+        if self.config.rtc_max_prefix > 0 and use_posterior:  # training-time RTC
+            prefix, d, loss_pad = rtc_training_inputs(self.config, target, batch.is_pad)
+            extra = {**extra, "prefix": prefix, "prefix_len": d}
         if use_posterior:
             out = self.model(**inputs, actions=target, is_pad=batch.is_pad, **extra)
             kl = kl_divergence(out[1], out[2])
