@@ -30,6 +30,8 @@ import json
 import time
 from pathlib import Path
 
+from _rows import append_rows
+
 FIELDS = ("tag", "seed", "steps", "mode", "success", "n", "lo", "hi", "val_l1", "train_s")
 
 
@@ -120,20 +122,16 @@ def main() -> None:
                 args.preset, env_kwargs,
             )  # fmt: skip
             train_total += train_s
-            new_c, new_e = not curve.is_file(), not episodes.is_file()
-            with curve.open("a", newline="") as fc, episodes.open("a", newline="") as fe:
-                wc, we = csv.writer(fc), csv.writer(fe)
-                if new_c:
-                    wc.writerow(FIELDS)
-                if new_e:
-                    we.writerow(("tag", "seed", "steps", "mode", "scene_seed", "success"))
-                for mode in modes:
-                    r = results[mode]
-                    wc.writerow((args.tag, seed, steps, mode, f"{r.success_rate:.4f}",
-                                 r.n_episodes, f"{r.ci95[0]:.4f}", f"{r.ci95[1]:.4f}",
-                                 f"{val:.4f}", f"{train_total:.1f}"))  # fmt: skip
-                    for s, ok in zip(r.seeds, r.successes, strict=True):
-                        we.writerow((args.tag, seed, steps, mode, s, int(ok)))
+            # the per-scene outcomes first: the curve's row marks the point done
+            append_rows(episodes, ("tag", "seed", "steps", "mode", "scene_seed", "success"), [
+                (args.tag, seed, steps, m, s, int(ok)) for m in modes
+                for s, ok in zip(results[m].seeds, results[m].successes, strict=True)
+            ])  # fmt: skip
+            append_rows(curve, FIELDS, [
+                (args.tag, seed, steps, m, f"{results[m].success_rate:.4f}",
+                 results[m].n_episodes, f"{results[m].ci95[0]:.4f}", f"{results[m].ci95[1]:.4f}",
+                 f"{val:.4f}", f"{train_total:.1f}") for m in modes
+            ])  # fmt: skip
             line = ", ".join(f"{m} {100 * results[m].success_rate:.0f}" for m in modes)
             print(f"{args.tag} seed {seed} steps {steps}: val/l1 {val:.4f}; {line}", flush=True)
     with curve.open() as fh:

@@ -30,6 +30,8 @@ import json
 import time
 from pathlib import Path
 
+from _rows import append_rows
+
 FIELDS = ("seed", "round", "steps", "n_takeover", "mode", "success", "n", "lo", "hi", "val_l1",
           "takeover_s", "train_s")  # fmt: skip
 
@@ -94,7 +96,8 @@ def main() -> None:
     data, out = Path(args.data), Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     teacher = _teacher(data, out)
-    size = int(read_meta(data)["image_size"])
+    meta = read_meta(data)
+    size, task = int(meta["image_size"]), str(meta["task"])
     modes = args.modes.split(",")
     table, episodes = out / "takeover.csv", out / "episodes.csv"
     done = set()
@@ -120,26 +123,22 @@ def main() -> None:
         policy, train_s = _fine_tune(student_dir, base / f"round{r}_data", model, args.steps,
                                      args.seed)  # fmt: skip
         val = policy.train_result.best_val_l1 if policy.train_result else float("nan")
-        with EvalEnvs("push", 4, eval_env_kwargs("pixels", size, None)) as envs:
+        with EvalEnvs(task, 4, eval_env_kwargs("pixels", size, None)) as envs:
             results = evaluate_variants(
                 policy, {m: (m, {}) for m in modes}, envs, base / f"round{r}_eval",
                 weights=weights_key(model), episodes=args.episodes,
             )  # fmt: skip
         steps = args.student_steps + r * args.steps
-        new_t, new_e = not table.is_file(), not episodes.is_file()
-        with table.open("a", newline="") as ft, episodes.open("a", newline="") as fe:
-            wt, we = csv.writer(ft), csv.writer(fe)
-            if new_t:
-                wt.writerow(FIELDS)
-            if new_e:
-                we.writerow(("seed", "round", "mode", "scene_seed", "success"))
-            for m in modes:
-                res = results[m]
-                wt.writerow((args.seed, r, steps, rep.n_takeover, m, f"{res.success_rate:.4f}",
-                             res.n_episodes, f"{res.ci95[0]:.4f}", f"{res.ci95[1]:.4f}",
-                             f"{val:.4f}", f"{takeover_s:.1f}", f"{train_s:.1f}"))  # fmt: skip
-                for s, ok in zip(res.seeds, res.successes, strict=True):
-                    we.writerow((args.seed, r, m, s, int(ok)))
+        # the per-scene outcomes first: the table's row marks the round done
+        append_rows(episodes, ("seed", "round", "mode", "scene_seed", "success"), [
+            (args.seed, r, m, s, int(ok)) for m in modes
+            for s, ok in zip(results[m].seeds, results[m].successes, strict=True)
+        ])  # fmt: skip
+        append_rows(table, FIELDS, [
+            (args.seed, r, steps, rep.n_takeover, m, f"{results[m].success_rate:.4f}",
+             results[m].n_episodes, f"{results[m].ci95[0]:.4f}", f"{results[m].ci95[1]:.4f}",
+             f"{val:.4f}", f"{takeover_s:.1f}", f"{train_s:.1f}") for m in modes
+        ])  # fmt: skip
         line = ", ".join(f"{m} {100 * results[m].success_rate:.0f}" for m in modes)
         print(f"seed {args.seed} round {r} ({steps} steps): val/l1 {val:.4f}; {line}", flush=True)
         student_dir = model
