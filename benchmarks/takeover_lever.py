@@ -8,10 +8,10 @@
 of ``benchmarks/steps_curve.py``). Each round:
 
 1. the teacher -- a ``cpu`` state policy trained on the same episodes' state and scene
-   (``O/teacher``, 750 steps, trained once) -- takes over scenes the current student starts
-   (:func:`oneact_gym.augment.takeover_dataset`, ``--episodes-takeover`` kept per round, plain
-   chunking for both); the round's dataset is the source's episodes plus every round's
-   takeover episodes so far;
+   (``O/teacher``, ``--teacher-steps`` 750, trained once) -- takes over scenes the current
+   student starts (:func:`oneact_gym.augment.takeover_dataset`, ``--episodes-takeover`` kept
+   per round, plain chunking for both); the round's dataset is the source's episodes plus
+   every round's takeover episodes so far;
 2. the student is fine-tuned from its weights for ``--steps`` on that dataset (a fresh Adam,
    the preset's constant learning rate, the same seed);
 3. it is evaluated as the main job evaluates (plain chunking and the paper's rule on the 50
@@ -36,13 +36,13 @@ FIELDS = ("seed", "round", "steps", "n_takeover", "mode", "success", "n", "lo", 
           "takeover_s", "train_s")  # fmt: skip
 
 
-def _teacher(data: Path, out: Path):
+def _teacher(data: Path, out: Path, steps: int = 750):
     from oneact_gym.experiments.stages import ensure_policy
     from oneact_gym.policies import ChunkDataset
 
     ds = ChunkDataset.from_folder(data, cameras=())
     key = f"{ds.fingerprint()}:{ds.n_episodes}:state"
-    policy, _ = ensure_policy(ds, out / "teacher", 750, preset="cpu", seed=0, device="cpu",
+    policy, _ = ensure_policy(ds, out / "teacher", steps, preset="cpu", seed=0, device="cpu",
                               progress_bar=False, dataset_key=key)  # fmt: skip
     return policy
 
@@ -78,6 +78,7 @@ def main() -> None:
     parser.add_argument("--student-steps", type=int, default=6000, help="the student's steps")
     parser.add_argument("--steps", type=int, default=3000, help="fine-tuning steps per round")
     parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--teacher-steps", type=int, default=750, help="the teacher's (cpu)")
     parser.add_argument("--episodes-takeover", type=int, default=100, help="kept per round")
     parser.add_argument("--modes", default="none,adaptive+reset")
     parser.add_argument("--episodes", type=int, default=50)
@@ -95,7 +96,7 @@ def main() -> None:
     torch.set_num_threads(1)
     data, out = Path(args.data), Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    teacher = _teacher(data, out)
+    teacher = _teacher(data, out, args.teacher_steps)
     meta = read_meta(data)
     size, task = int(meta["image_size"]), str(meta["task"])
     modes = args.modes.split(",")
