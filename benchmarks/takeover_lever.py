@@ -84,6 +84,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50)
     args = parser.parse_args()
 
+    import oneact_gym  # noqa: F401  (before torch: its OpenMP wait policy)
+
+    # isort: split
     import torch
 
     from oneact_gym.augment import takeover_dataset

@@ -7,15 +7,15 @@ are imported lazily (PEP 562): ``import oneact_gym`` does not import torch.
 
 from __future__ import annotations
 
-import os
+from typing import TYPE_CHECKING
 
-# before torch loads libgomp: waiting OpenMP threads sleep instead of spinning, so that two
-# trainings on two threads each on a shared machine run at 0.8x, not 0.25x (docs/act.md)
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-from typing import TYPE_CHECKING  # noqa: E402
-
-from oneact_gym import _moved
+# _omp sets OMP_WAIT_POLICY=PASSIVE before anything here can load torch (libgomp reads it
+# once): waiting OpenMP threads sleep instead of spinning, so that two trainings on two
+# threads each on a shared machine run at 0.8x, not 0.25x (docs/results.md, "Threads")
+from oneact_gym import (
+    _moved,
+    _omp,  # noqa: F401
+)
 from oneact_gym._gl_preload import preload_triton_for_egl
 from oneact_gym._lazy import lazy_exports
 from oneact_gym._version import __version__

@@ -772,3 +772,33 @@ def test_default_training_threads(monkeypatch):
     monkeypatch.setattr(devices, "usable_cpus", lambda: 1)
     assert devices.default_train_threads() == 1
     assert _cpus.usable_cpus() >= 1
+
+
+@pytest.mark.parametrize("first", ["oneact_gym", "torch"])
+def test_a_script_importing_torch_first_trains_on_one_thread(first):
+    """libgomp reads OMP_WAIT_POLICY when torch loads: after ``import torch; import oneact_gym``
+    waiting threads spin, and two spinning trainings on a shared machine crawl at a quarter of
+    one thread's speed, so such a process defaults to one thread."""
+    import os
+    import subprocess
+    import sys
+
+    from oneact_gym._cpus import usable_cpus
+
+    other = "torch" if first == "oneact_gym" else "oneact_gym"
+    code = (f"import {first}, {other}\n"
+            "from oneact_gym import _omp\n"
+            "from oneact_gym.policies.devices import default_train_threads\n"
+            "print(_omp.THREADS_SLEEP, default_train_threads())")  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=120, check=True).stdout.split()  # fmt: skip
+    if first == "torch":
+        assert out == ["False", "1"]
+    else:
+        assert out == ["True", str(min(2, usable_cpus()))]
+    # the environment's own PASSIVE counts, whatever the import order
+    env["OMP_WAIT_POLICY"] = "passive"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=120, check=True).stdout.split()  # fmt: skip
+    assert out[0] == "True"

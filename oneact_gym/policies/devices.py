@@ -14,6 +14,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 from oneact_gym._cpus import usable_cpus
+from oneact_gym._omp import THREADS_SLEEP
 
 if TYPE_CHECKING:
     import torch
@@ -86,10 +87,14 @@ def default_train_threads() -> int:
     second thread is 1.35-1.46x the samples/s when the machine is idle. With libgomp's default
     spin-waiting, two such trainings at once ran 4x slower each than with one thread; under
     ``OMP_WAIT_POLICY=PASSIVE``, which ``import oneact_gym`` sets unless the environment
-    sets it (before torch is imported), they ran 0.8-0.85x, and the idle gain stays. More than
+    sets it (before torch is imported), they ran 0.8-0.85x, and the idle gain stays. A script
+    that imports torch before oneact_gym keeps spinning threads (:mod:`oneact_gym._omp`): it
+    gets one thread, unless it asks for more. More than
     two threads is not used: the count is part of what makes the weights (reductions sum in
     another order with another count), so it must not depend on the machine beyond two cores.
     """
+    if not THREADS_SLEEP:  # torch was imported before oneact_gym: spinning threads
+        return 1
     cap = os.environ.get("OMP_NUM_THREADS", "").strip()
     limit = int(cap) if cap.isdigit() and int(cap) >= 1 else 2
     return max(1, min(2, limit, usable_cpus()))
