@@ -353,8 +353,9 @@ def test_execution_suite_end_to_end_resumes(tmp_path):
     assert (tmp_path / "success_vs_perturbation.png").stat().st_size > 1000
     assert (tmp_path / "models" / "push" / "d3_s0" / "early" / "policy.json").is_file()
     # rtc runs on a second model of the same data and seed, trained with the prefix input
-    rtc = json.loads((tmp_path / "models/push/d3_s0+rtc_max_prefix_10/policy.json").read_text())
-    assert rtc["config"]["rtc_max_prefix"] == 10
+    tag = "d3_s0+rtc_max_prefix_10+rtc_prefix_dropout_0.5"
+    rtc = json.loads((tmp_path / "models" / "push" / tag / "policy.json").read_text())
+    assert (rtc["config"]["rtc_max_prefix"], rtc["config"]["rtc_prefix_dropout"]) == (10, 0.5)
     plain = json.loads((tmp_path / "models/push/d3_s0/policy.json").read_text())
     assert plain["config"]["rtc_max_prefix"] == 0
     r = subprocess.run(

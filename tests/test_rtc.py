@@ -118,7 +118,7 @@ def test_rtc_on_the_wall_clock_runs_natively_with_the_clocks_delay():
     acts = _drive(ex, 20)
     np.testing.assert_array_equal(acts[:, 0], np.arange(20))
     assert policy.prefixes and all(lens.tolist() == [3] for _, lens in policy.prefixes)
-    assert get_mode("rtc").policy_config["rtc_max_prefix"] == 10
+    assert dict(get_mode("rtc").policy_config) == {"rtc_max_prefix": 10, "rtc_prefix_dropout": 0.5}
 
 
 # ---------------------------------------------------------------------- the policy

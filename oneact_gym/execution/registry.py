@@ -328,7 +328,8 @@ _BUILTIN: tuple[ModeSpec, ...] = (
     # clock's largest d); delay_steps is the inference time (0: at once, then it is chunk_m)
     ModeSpec("rtc", {"n_action_steps": 5, "delay_steps": 0},
              rule="oneact_gym.execution.rtc:RTCQueue", groups=_RULES,
-             policy_config={"rtc_max_prefix": 10},
+             # half the training samples without a prefix: the plain one (docs/results.md, #28)
+             policy_config={"rtc_max_prefix": 10, "rtc_prefix_dropout": 0.5},
              description="real-time chunking: the committed actions as the next chunk's prefix"),
 )  # fmt: skip
 

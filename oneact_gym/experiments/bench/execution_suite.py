@@ -199,7 +199,8 @@ def _run_task(
 
 def policy_variants(suite: ExecutionSuite) -> dict[str, dict[str, Any]]:
     """Tag -> ACTConfig fields of each policy the suite's rules need besides the plain model
-    (``rtc``: ``"+rtc_max_prefix_10" -> {"rtc_max_prefix": 10}``); the tag ends the model's
+    (``rtc``: ``"+rtc_max_prefix_10+rtc_prefix_dropout_0.5" -> {"rtc_max_prefix": 10,
+    "rtc_prefix_dropout": 0.5}``); the tag ends the model's
     folder name (``models/<task>/d<N>_s<seed><tag>``). The plain model's tag is ``""``."""
     from oneact_gym.execution.registry import get_mode
 
