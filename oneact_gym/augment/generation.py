@@ -36,10 +36,10 @@ from oneact_gym.data.episodes import (
     EpisodeDamaged,
     EpisodeTooNew,
     EpisodeUnavailable,
+    append_episode,
     list_episodes,
     read_episode,
     read_meta,
-    write_episode,
     write_meta,
 )
 
@@ -372,13 +372,7 @@ def _accept(
                 continue
             attrs = {**episode.attrs, "attempt": attempt}
             episode = Episode(episode.qpos, episode.action, episode.scene, episode.images, attrs)
-            written = write_episode(out, have + accepted, episode)
-            meta.update(n_episodes=have + accepted + 1)
-            try:
-                write_meta(out, meta)
-            except OSError:  # a full disk: meta.json still counts the episodes before it
-                written.unlink(missing_ok=True)
-                raise
+            append_episode(out, meta, episode)  # index have + accepted: meta counts them
             accepted += 1
             if bar is not None:
                 bar.update(1)

@@ -31,13 +31,14 @@ from typing import Any
 
 import numpy as np
 
+from oneact_gym._io import atomic_write
 from oneact_gym._outputs import writes_output
 from oneact_gym.data.episodes import (
     DatasetError,
     Episode,
+    append_episode,
     episode_path,
     read_meta,
-    write_episode,
     write_meta,
 )
 
@@ -79,10 +80,8 @@ def _link_source(source: Path, out: Path, n: int) -> None:
             continue
         try:
             os.link(src, dst)
-        except OSError:
-            tmp = dst.with_name(dst.name + ".copy.tmp")
-            shutil.copyfile(src, tmp)
-            os.replace(tmp, dst)
+        except OSError:  # another file system: a copy, written atomically
+            atomic_write(dst, lambda tmp, src=src: shutil.copyfile(src, tmp))
 
 
 def _make_env(meta: dict[str, Any], extra: Mapping[str, Any]) -> Any:
@@ -114,8 +113,9 @@ def _episode(env: Any, student: Any, teacher: Any, seed: int, t0: int, hold: int
     task = base.task_spec
     obs, _ = env.reset(seed=seed)
     limit = int(task.max_episode_steps)
+    driven = min(t0, limit - 2)  # the student's ticks; the teacher gets at least two
     student.reset()
-    for t in range(min(t0, limit - 2)):
+    for t in range(driven):
         action, _ = student.predict(obs, episode_start=np.array([t == 0]))
         obs, _, _, truncated, _ = env.step(action)
         if truncated:
@@ -124,7 +124,7 @@ def _episode(env: Any, student: Any, teacher: Any, seed: int, t0: int, hold: int
     qpos, scene, actions = [], [], []
     images: dict[str, list[np.ndarray]] = {cam: [] for cam in obs["pixels"]}
     done_at = None
-    for t in range(limit - min(t0, limit - 2)):
+    for t in range(limit - driven):
         qpos.append(np.asarray(obs["state"], np.float32))
         scene.append(task.scene_vector(base.body_positions()).astype(np.float32))
         for cam in images:
@@ -239,13 +239,7 @@ def takeover_dataset(
             attempt += 1
             mine["takeover"]["attempts"] = attempt
             if ep is not None:
-                written = write_episode(out, n_source + have + new, ep)
-                mine["n_episodes"] = n_source + have + new + 1
-                try:
-                    write_meta(out, mine)
-                except OSError:
-                    written.unlink(missing_ok=True)
-                    raise
+                append_episode(out, mine, ep)  # index n_source + have + new
                 new += 1
                 ticks.append(t0)
                 if bar is not None:

@@ -194,6 +194,22 @@ def write_episode(
     return final
 
 
+def append_episode(directory: str | os.PathLike, meta: dict[str, Any], episode: Episode) -> Path:
+    """Write ``episode`` as the folder's next one (index ``meta["n_episodes"]``), then count it
+    in ``meta`` and ``meta.json``; a ``meta.json`` that cannot be written (a full disk) takes the
+    episode file back out, so the folder never holds an episode its meta does not count."""
+    index = int(meta["n_episodes"])
+    written = write_episode(directory, index, episode)
+    meta["n_episodes"] = index + 1
+    try:
+        write_meta(directory, meta)
+    except OSError:
+        written.unlink(missing_ok=True)
+        meta["n_episodes"] = index
+        raise
+    return written
+
+
 def read_episode(path: str | os.PathLike, load_images: bool = True) -> Episode:
     """Read one episode file; raises :class:`DatasetError` naming the path and the problem.
 
