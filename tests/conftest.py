@@ -8,6 +8,9 @@ import os
 # overhead and oversubscribe the 2-core CI machine when tests start processes side by side);
 # set before torch loads, and inherited by the commands the tests start
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# Ray starts its workers at niceness 15: beside the other pytest worker (pytest-xdist, -n auto)
+# they would get almost no CPU and the Ray tests would take minutes instead of seconds
+os.environ.setdefault("RAY_worker_niceness", "0")
 
 import gymnasium as gym  # noqa: E402
 import pytest
