@@ -83,6 +83,13 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=8)
     parser.add_argument("--json", type=Path, default=None, help="also write per-scene successes")
     args = parser.parse_args()
+    for spec in args.policy:  # every spec checked before the first evaluation
+        name, sep, where = spec.partition("=")
+        folder = where.partition(":")[0]
+        if not sep or not name or not folder:
+            parser.error(f"--policy {spec!r}: expected NAME=DIR or NAME=DIR:CHECKPOINT")
+        if not (Path(folder) / "policy.json").is_file():
+            parser.error(f"--policy {spec!r}: {folder} is no policy folder (no policy.json)")
 
     from oneact_gym.wrappers import TemporalEnsembleWrapper
     from scipy.stats import mannwhitneyu
