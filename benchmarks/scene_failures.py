@@ -26,24 +26,35 @@ from pathlib import Path
 import numpy as np
 
 
-def _load(spec: str):
-    """``(name, policy, step)`` from ``NAME=DIR`` or ``NAME=DIR:CKPT``."""
+def _parse(spec: str) -> tuple[str, Path, Path | None]:
+    """``(name, folder, checkpoint or None)`` of ``NAME=DIR`` or ``NAME=DIR:CKPT``; raises
+    ``ValueError`` with the reason where the spec or its files are wrong."""
+    name, sep, where = spec.partition("=")
+    folder, _, ckpt = where.partition(":")
+    if not sep or not name or not folder:
+        raise ValueError("expected NAME=DIR or NAME=DIR:CHECKPOINT")
+    if not (Path(folder) / "policy.json").is_file():
+        raise ValueError(f"{folder} is no policy folder (no policy.json)")
+    if ckpt and not Path(ckpt).is_file():
+        raise ValueError(f"{ckpt}: no such checkpoint file")
+    return name, Path(folder), Path(ckpt) if ckpt else None
+
+
+def _load(folder: Path, ckpt: Path | None):
+    """``(policy, weights label)``: the folder's policy, with the checkpoint's model weights
+    where one is given."""
     import torch
 
     from oneact_gym.policies import ActionChunkPolicy
 
-    name, sep, where = spec.partition("=")
-    if not sep or not name or not where:
-        raise SystemExit(f"--policy {spec!r}: expected NAME=DIR or NAME=DIR:CHECKPOINT")
-    folder, _, ckpt = where.partition(":")
     policy = ActionChunkPolicy.load(folder, device="cpu")
     step = "best val/l1"
-    if ckpt:
+    if ckpt is not None:
         saved = torch.load(ckpt, map_location="cpu", weights_only=False)
         policy.model.load_state_dict(saved["model"])
         step = f"step {int(saved['step'])}"
     policy.model.eval()
-    return name, policy, step
+    return policy, step
 
 
 def _scenes(task: str, n: int) -> np.ndarray:
@@ -83,13 +94,15 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=8)
     parser.add_argument("--json", type=Path, default=None, help="also write per-scene successes")
     args = parser.parse_args()
+    specs = []
     for spec in args.policy:  # every spec checked before the first evaluation
-        name, sep, where = spec.partition("=")
-        folder = where.partition(":")[0]
-        if not sep or not name or not folder:
-            parser.error(f"--policy {spec!r}: expected NAME=DIR or NAME=DIR:CHECKPOINT")
-        if not (Path(folder) / "policy.json").is_file():
-            parser.error(f"--policy {spec!r}: {folder} is no policy folder (no policy.json)")
+        try:
+            specs.append(_parse(spec))
+        except ValueError as e:
+            parser.error(f"--policy {spec!r}: {e}")
+    names = [name for name, _, _ in specs]
+    if len(set(names)) < len(names):
+        parser.error(f"--policy: each NAME once, got {names}")
 
     from oneact_gym.wrappers import TemporalEnsembleWrapper
     from scipy.stats import mannwhitneyu
@@ -106,8 +119,8 @@ def main() -> None:
     heads = " | ".join(f"{k}: solved / failed (p)" for k in features)
     print(f"| policy | weights | success | {heads} |")
     print("|---" * (3 + len(features)) + "|")
-    for spec in args.policy:
-        name, policy, step = _load(spec)
+    for name, folder, ckpt in specs:
+        policy, step = _load(folder, ckpt)
         result = evaluate_success(
             TemporalEnsembleWrapper(policy, mode="none"), TASKS[args.task].env_id, args.episodes,
             seed=EVAL_SEED, n_envs=args.envs, env_kwargs=eval_env_kwargs(args.obs, args.image_size),
