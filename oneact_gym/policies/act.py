@@ -378,12 +378,14 @@ class ACTModel(nn.Module):
         mu, logvar = stats.chunk(2, dim=1)
         return mu, logvar
 
-    def _prep_image(self, img: Tensor) -> Tensor:
+    def _prep_image(self, img: Tensor, augment: bool | None = None) -> Tensor:
         """(B, h, w, 3) uint8 or (B, 3, h, w) float in [0, 1] -> ImageNet-normalised float in
-        channels-last memory (oneDNN's preferred layout: ~15 % faster convolutions on CPU)."""
+        channels-last memory (oneDNN's preferred layout: ~15 % faster convolutions on CPU).
+        ``augment``: apply ``config.random_shift`` (``None``: in training mode only)."""
         raw = img.dtype == torch.uint8
         x = img.permute(0, 3, 1, 2) if raw else img  # uint8: NCHW view of NHWC memory
-        if self.training and self.config.random_shift:
+        augment = self.training if augment is None else augment
+        if augment and self.config.random_shift:
             # before the conversion: the shift only copies pixels, so shifting the uint8 bytes
             # gives the same floats as shifting the normalised images, for a quarter of the bytes
             x = random_shift(x, self.config.random_shift)

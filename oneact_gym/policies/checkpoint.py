@@ -11,6 +11,8 @@ complete checkpoint, old or new, so a kill at any instant loses only the steps s
 
 Reading (:func:`load_checkpoint`): ``last.pt``, or -- when it is truncated, garbage or empty --
 ``prev.pt`` with a warning; when neither is usable, an error that names both files and the fix.
+A config field added to :class:`~oneact_gym.policies.config.ACTConfig` after a checkpoint was
+written reads as that field's default, so the run still resumes (it trained without the field).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from typing import Any
 import torch
 
 from oneact_gym._io import atomic_write
+from oneact_gym.policies.config import ACTConfig
 from oneact_gym.policies.serialization import save_tensors
 
 __all__ = [
@@ -177,6 +180,8 @@ def _read(path: Path) -> tuple[dict[str, Any] | None, str]:
     missing = [k for k in _REQUIRED if k not in state]
     if missing:
         return None, f"incomplete checkpoint (no {missing})"
+    if isinstance(state["config"], dict):
+        state["config"] = {**ACTConfig().to_dict(), **state["config"]}
     return state, ""
 
 

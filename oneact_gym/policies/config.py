@@ -122,6 +122,11 @@ class ACTConfig:
             tokens; 0 = off. Training-time supervision only (sim-only information, which the
             paper did not use): the scene is never an input, and the policy runs from cameras
             and joints alone. Needs cameras.
+        pretrain_steps: in-domain self-supervised pretraining of the camera encoder before
+            training (:mod:`oneact_gym.policies.pretrain`): this many steps of a deep spatial
+            autoencoder, whose keypoints must reconstruct a downsampled grey copy of each
+            training image; the dataset's own images only, no labels. 0 = off. Needs cameras and
+            keypoint tokens (``image_tokens`` ``"keypoints"`` or ``"camera"``).
         rtc_max_prefix: training-time real-time chunking (#28): the decoder also reads the first
             ``d`` actions of the chunk (the actions already committed while the chunk is being
             computed), ``d`` drawn uniformly from ``0 .. rtc_max_prefix`` per training sample
@@ -165,6 +170,7 @@ class ACTConfig:
     n_keypoints: int = 32
     random_shift: int = 0
     aux_scene_weight: float = 0.0
+    pretrain_steps: int = 0
     rtc_max_prefix: int = 0
     rtc_prefix_dropout: float = 0.0
     rtc_prefix_noise: float = 0.0
@@ -314,6 +320,14 @@ class ACTConfig:
             raise ValueError(
                 "backbone='conv' has no pretrained weights: set pretrained_backbone=false, or "
                 "pick a resnet18 backbone"
+            )
+        steps = self.pretrain_steps
+        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
+            raise ValueError(f"pretrain_steps must be an integer >= 0, got {steps!r}")
+        if steps and not (self.cameras and self.image_tokens in ("keypoints", "camera")):
+            raise ValueError(
+                "pretrain_steps > 0 pretrains the spatial-softmax keypoints of the cameras: it "
+                "needs cameras and image_tokens='keypoints' or 'camera' (the cpu-pixels preset)"
             )
         if self.cameras:
             h, w = self.image_size

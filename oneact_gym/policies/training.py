@@ -36,6 +36,8 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from oneact_gym._outputs import writes_output
+from oneact_gym._progress import progress
+from oneact_gym._text import duration
 from oneact_gym.policies.callbacks import (
     CallbackList,
     CheckpointCallback,
@@ -60,6 +62,7 @@ from oneact_gym.policies.devices import (
     torch_threads,
 )
 from oneact_gym.policies.distributed import DistributedTraining, from_env
+from oneact_gym.policies.pretrain import PretrainResult, pretrain_keypoints
 from oneact_gym.policies.train_state import TrainablePolicy, TrainResult, TrainState
 
 if TYPE_CHECKING:
@@ -269,6 +272,9 @@ def _start_state(
     """
     cfg = policy.config
     seed = policy.seed if settings.seed is None else int(settings.seed)
+    if ckpt is None and getattr(cfg, "pretrain_steps", 0):
+        # before the optimiser: it freezes the backbone where lr_backbone = 0
+        _pretrain(policy, ds, seed, settings)
     optimizer = _make_optimizer(policy)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, _lr_lambda(cfg.lr_schedule, cfg.warmup_steps, total_steps)
@@ -307,6 +313,42 @@ def _start_state(
     state.start_step = state.step
     state.last_val = state.best_val
     return state
+
+
+def _pretrain(
+    policy: TrainablePolicy, ds: ChunkDataset, seed: int, settings: TrainSettings
+) -> PretrainResult:
+    """``config.pretrain_steps`` of the spatial autoencoder on the training split's frames
+    (:mod:`oneact_gym.policies.pretrain`), seeded by ``seed``; a bar and a summary line."""
+    cfg = policy.config
+    train_ids, _ = ds.split(settings.val_fraction, seed=seed)
+    torch.manual_seed(seed)  # the random shifts
+    bar = progress(total=cfg.pretrain_steps, desc="pretrain camera keypoints", unit="step") \
+        if settings.progress_bar else None  # fmt: skip
+
+    def on_step(step: int, loss: float) -> None:
+        if bar is not None:
+            bar.update(1)
+            if step % 50 == 0:
+                bar.set_postfix(recon=f"{loss:.4f}")
+
+    try:
+        result = pretrain_keypoints(
+            policy.model, ds, train_ids, cfg.pretrain_steps, batch_size=cfg.batch_size,
+            lr=cfg.lr, generator=torch.Generator().manual_seed(seed),
+            camera_index=_camera_index(policy, ds), device=policy.device, on_step=on_step,
+        )  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+    if settings.is_verbose:
+        print(
+            f"pretrained the camera keypoints: {result.steps} steps of a spatial autoencoder on "
+            f"{len(train_ids)} training episodes, reconstruction MSE {result.first_loss:.4f} -> "
+            f"{result.last_loss:.4f} ({duration(result.wall_time_s)})",
+            flush=True,
+        )
+    return result
 
 
 def _callbacks(
