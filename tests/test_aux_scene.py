@@ -6,35 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from act_helpers import TINY, _one_torch_thread  # noqa: F401
+from act_helpers import CAMS, _one_torch_thread, camera_obs, pixel_dataset, pixel_policy  # noqa: F401
 
-from oneact_gym.policies import ActionChunkPolicy, ChunkDataset
+from oneact_gym.policies import ActionChunkPolicy
 from oneact_gym.policies.config import make_config
-from oneact_gym.policies.synthetic import write_synthetic_dataset
-
-CAMS = ("wrist", "iso")
-KW = {**TINY, "n_keypoints": 4, "random_shift": 0, "lr_backbone": 1e-3}
 
 
 @pytest.fixture(scope="module")
 def pixel_ds(tmp_path_factory):
-    d = write_synthetic_dataset(
-        tmp_path_factory.mktemp("aux"), n_episodes=3, length=10, cameras=CAMS, image_size=32
-    )
-    return ChunkDataset.from_folder(d)
+    return pixel_dataset(tmp_path_factory.mktemp("aux"), n_episodes=3, length=10)
 
 
-def _policy(ds, **kw):
-    return ActionChunkPolicy.from_dataset(
-        ds, preset="cpu-pixels", device="cpu", seed=3, **{**KW, **kw}
-    )
-
-
-def _obs(ds, rows):
-    return {
-        "state": ds.state[rows].numpy(),
-        "pixels": {c: ds.images[rows, j].numpy() for j, c in enumerate(ds.cameras)},
-    }
+_policy, _obs = pixel_policy, camera_obs
 
 
 @pytest.mark.parametrize(

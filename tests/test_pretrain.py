@@ -6,38 +6,28 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from act_helpers import TINY, _one_torch_thread  # noqa: F401
+from act_helpers import CAMS, _one_torch_thread, camera_obs, pixel_dataset, pixel_policy  # noqa: F401
 
-from oneact_gym.policies import ActionChunkPolicy, ChunkDataset
+from oneact_gym.policies import ChunkDataset
 from oneact_gym.policies.checkpoint import checkpoint_path
 from oneact_gym.policies.config import make_config
 from oneact_gym.policies.pretrain import SpatialAutoencoder, gaussian_maps, pretrain_keypoints
 from oneact_gym.policies.synthetic import write_synthetic_dataset
 
-CAMS = ("wrist", "iso")
-KW = {**TINY, "n_keypoints": 4, "random_shift": 2, "lr_backbone": 1e-3, "lr": 1e-3}
+KW = {"random_shift": 2, "lr": 1e-3}
 QUIET = dict(progress_bar=False, tensorboard_log=None, val_fraction=0.0)
 
 
 @pytest.fixture(scope="module")
 def pixel_ds(tmp_path_factory):
-    d = write_synthetic_dataset(
-        tmp_path_factory.mktemp("pre"), n_episodes=4, length=12, cameras=CAMS, image_size=32
-    )
-    return ChunkDataset.from_folder(d)
+    return pixel_dataset(tmp_path_factory.mktemp("pre"), n_episodes=4, length=12)
 
 
 def _policy(ds, **kw):
-    return ActionChunkPolicy.from_dataset(
-        ds, preset="cpu-pixels", device="cpu", seed=3, **{**KW, **kw}
-    )
+    return pixel_policy(ds, **{**KW, **kw})
 
 
-def _obs(ds, rows):
-    return {
-        "state": ds.state[rows].numpy(),
-        "pixels": {c: ds.images[rows, j].numpy() for j, c in enumerate(ds.cameras)},
-    }
+_obs = camera_obs
 
 
 @pytest.mark.parametrize(
@@ -91,10 +81,10 @@ def test_the_blob_decoder_draws_where_the_keypoints_are(pixel_ds):
 
 
 def test_refuses_what_it_cannot_pretrain(pixel_ds, tmp_path):
-    grid = ActionChunkPolicy.from_dataset(pixel_ds, preset="cpu-pixels", device="cpu",
-                                          **{**KW, "image_tokens": "grid"})  # fmt: skip
+    grid = _policy(pixel_ds, image_tokens="grid")
     with pytest.raises(ValueError, match="image_tokens='keypoints' or 'camera'"):
         SpatialAutoencoder(grid.model)
+
     state_ds = ChunkDataset.from_folder(write_synthetic_dataset(tmp_path, n_episodes=2, length=5))
     p = _policy(pixel_ds)
     with pytest.raises(ValueError, match="needs a dataset with camera images"):
