@@ -161,7 +161,8 @@ class PretrainResult:
         first_loss: reconstruction loss (MSE per pixel and channel, images in [0, 1]) of the
             first step, before any update.
         last_loss: mean loss of the last ``min(50, steps)`` steps.
-        wall_time_s: wall time [s].
+        wall_time_s: wall time [s], the optimiser's construction included (the first one in a
+            process imports parts of torch: ~3 s here).
     """
 
     steps: int
@@ -210,6 +211,7 @@ def pretrain_keypoints(
     Returns:
         The losses and time (:class:`PretrainResult`).
     """
+    t0 = time.perf_counter()
     if dataset.images is None:
         raise ValueError("pretraining the camera encoder needs a dataset with camera images")
     if not isinstance(steps, int) or steps < 1:
@@ -224,7 +226,6 @@ def pretrain_keypoints(
     rows = _frame_rows(dataset, episode_ids)
     was_training = model.training
     model.train()
-    t0 = time.perf_counter()
     first, recent = math.nan, []
     try:
         for step in range(1, steps + 1):
