@@ -1,0 +1,124 @@
+"""Is the camera encoder what separates a strong training seed from a weak one? (issue #24)
+
+Trains a ``cpu-pixels`` policy with training seed ``--seed`` whose camera encoder (the conv
+backbones and spatial-softmax keypoint heads) starts from another trained policy's
+(``--encoder-from``); everything else starts as that seed's own run does, so against the
+seed's plain run the encoder is the only difference. ``--freeze`` keeps the borrowed encoder
+fixed (backbones and keypoint heads); without it the encoder is fine-tuned at the preset's rate.
+Then plain chunking (and adaptive+reset) on the main job's 50 scenes.
+
+    python benchmarks/encoder_swap.py --data DP --encoder-from M0 --seed 1 --freeze --out swap_s1
+
+Resumable: run the same command again and training continues from ``OUT/train``'s checkpoint
+(a finished run only prints its rows). Writes ``OUT/model`` (the policy at the last step),
+``OUT/curve.csv`` (success per mode) and ``OUT/episodes.csv`` (per scene).
+"""
+
+# ruff: noqa: I001  (oneact_gym before torch, so that OMP_WAIT_POLICY=PASSIVE reaches libgomp)
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import time
+from pathlib import Path
+
+import oneact_gym  # noqa: F401  (registers the envs; before torch)
+
+ENCODER = ("backbones.", "keypoints.")
+MODES = ("none", "adaptive+reset")
+
+
+def build(ds, seed: int, source: Path, freeze: bool):
+    """The seed's fresh policy with ``source``'s encoder weights (frozen with ``freeze``)."""
+    from oneact_gym.policies import ActionChunkPolicy
+
+    policy = ActionChunkPolicy.from_dataset(ds, preset="cpu-pixels", device="cpu", seed=seed,
+                                            **({"lr_backbone": 0.0} if freeze else {}))  # fmt: skip
+    donor = ActionChunkPolicy.load(source, device="cpu")
+    if donor.config.cameras != policy.config.cameras or donor.config.image_size != \
+            policy.config.image_size or donor.config.backbone != policy.config.backbone:
+        raise ValueError(f"{source}: its encoder reads other cameras, images or backbone")
+    weights = {k: v for k, v in donor.model.state_dict().items() if k.startswith(ENCODER)}
+    missing, unexpected = policy.model.load_state_dict(weights, strict=False)
+    if unexpected or any(k.startswith(ENCODER) for k in missing):
+        raise ValueError(f"{source}: encoder weights do not fit ({unexpected or missing})")
+    if freeze:
+        for name, p in policy.model.named_parameters():
+            if name.startswith(ENCODER):
+                p.requires_grad_(False)
+    return policy
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--data", required=True, help="camera dataset (oneact-gym augment)")
+    parser.add_argument("--encoder-from", required=True, type=Path, help="a trained policy folder")
+    parser.add_argument("--out", required=True, type=Path)
+    parser.add_argument("--seed", type=int, default=1, help="training seed")
+    parser.add_argument("--steps", type=int, default=6000)
+    parser.add_argument("--freeze", action="store_true", help="keep the borrowed encoder fixed")
+    parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument("--episodes", type=int, default=50)
+    args = parser.parse_args(argv)
+    if not (args.encoder_from / "policy.json").is_file():
+        parser.error(f"--encoder-from {args.encoder_from}: no policy folder (no policy.json)")
+    if args.steps < 1 or args.episodes < 1:
+        parser.error("--steps and --episodes must be >= 1")
+    from oneact_gym.evaluation import evaluate_success
+    from oneact_gym.evaluation.envs import eval_env_kwargs
+    from oneact_gym.policies import ActionChunkPolicy, ChunkDataset
+    from oneact_gym.policies.checkpoint import checkpoint_path
+    from oneact_gym.tasks import EVAL_SEED, TASKS
+    from oneact_gym.wrappers import TemporalEnsembleWrapper
+
+    tag = f"encoder of {args.encoder_from.name}{', frozen' if args.freeze else ''}"
+    curve = args.out / "curve.csv"
+    if not curve.exists():
+        model_dir = args.out / "model"
+        ds = ChunkDataset.from_folder(args.data, cameras=("wrist", "iso"))
+        if (model_dir / "policy.json").is_file():
+            policy = ActionChunkPolicy.load(model_dir, device="cpu")
+        else:
+            train_dir = args.out / "train"
+            policy = build(ds, args.seed, args.encoder_from, args.freeze)
+            t0 = time.perf_counter()
+            # the settings of steps_curve.py's runs (ensure_policy): the last weights are kept
+            policy.learn(ds, args.steps, progress_bar=False, tensorboard_log=None,
+                         out_dir=train_dir, resume=checkpoint_path(train_dir).exists(),
+                         seed=args.seed)  # fmt: skip
+            print(f"trained in {time.perf_counter() - t0:.0f} s (this call)", flush=True)
+            policy.save(model_dir)
+        rows, episodes = [], []
+        for mode in MODES:
+            result = evaluate_success(
+                TemporalEnsembleWrapper(policy, mode=mode), TASKS[ds.task].env_id, args.episodes,
+                seed=EVAL_SEED, n_envs=4, env_kwargs=eval_env_kwargs("pixels", args.image_size),
+            )  # fmt: skip
+            lo, hi = result.ci95
+            rows.append({"tag": tag, "seed": args.seed, "steps": args.steps, "mode": mode,
+                         "success": f"{result.success_rate:.4f}", "n": result.n_episodes,
+                         "lo": f"{lo:.4f}", "hi": f"{hi:.4f}",
+                         "val_l1": f"{policy.train_result.best_val_l1:.4f}"
+                         if policy.train_result else ""})  # fmt: skip
+            episodes += [{"tag": tag, "seed": args.seed, "mode": mode, "scene_seed": s,
+                          "success": int(ok)} for s, ok in zip(result.seeds, result.successes,
+                                                               strict=True)]  # fmt: skip
+        args.out.mkdir(parents=True, exist_ok=True)
+        for path, table in ((args.out / "episodes.csv", episodes), (curve, rows)):
+            tmp = path.with_suffix(".tmp")  # whole files only; curve.csv last: the run is done
+            with open(tmp, "w", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=list(table[0]))
+                writer.writeheader()
+                writer.writerows(table)
+            os.replace(tmp, path)
+    with open(curve) as f:
+        for row in csv.DictReader(f):
+            print(f"{row['tag']} seed {row['seed']} {row['mode']}: {float(row['success']):.0%} "
+                  f"[{float(row['lo']):.0%}-{float(row['hi']):.0%}] val/l1 {row['val_l1']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
