@@ -234,8 +234,13 @@ def test_bench_tasks_come_from_the_registry():
     assert replace(BUDGETS["smoke"], tasks=("pick-and-place",)).tasks == ("pick_and_place",)
 
 
-def test_imitation_export_and_bc_baseline(tmp_path, request):
+def test_imitation_export_and_bc_baseline(tmp_path, request, monkeypatch):
     pytest.importorskip("imitation")
+    import tempfile
+
+    tmp = tmp_path / "tmpdir"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))  # where imitation's logger would write
     push_dataset = request.getfixturevalue("push_dataset")
     from imitation.data import serialize
 
@@ -252,6 +257,8 @@ def test_imitation_export_and_bc_baseline(tmp_path, request):
     )  # fmt: skip
     assert res.n_episodes == 2 and res.episode_lengths == [5, 5]
     assert BCPolicy.__doc__
+    left = [p.name for p in tmp.iterdir() if not p.name.startswith("torchinductor")]
+    assert left == []  # no imitation-<time> log folder left behind (torch's own cache aside)
 
 
 def test_bc_without_imitation_gives_install_hint():

@@ -171,16 +171,24 @@ def train_bc(
     policy = ActorCriticPolicy(
         obs_space, act_space, lr_schedule=lambda _: lr, net_arch=list(net_arch)
     )
-    trainer = bc.BC(
-        observation_space=obs_space,
-        action_space=act_space,
-        demonstrations=norm,
-        rng=np.random.default_rng(seed),
-        batch_size=batch_size,
-        policy=policy,
-        device=device,
-    )
-    trainer.train(n_batches=n_batches, progress_bar=False, log_interval=max(n_batches, 1))
+    import tempfile
+
+    from imitation.util.logger import configure
+
+    # imitation's default logger writes log.txt and progress.csv into a new
+    # $TMPDIR/imitation-<time> folder per run and leaves it there; ours goes with the run
+    with tempfile.TemporaryDirectory(prefix="oneact-gym-bc-") as log_dir:
+        trainer = bc.BC(
+            observation_space=obs_space,
+            action_space=act_space,
+            demonstrations=norm,
+            rng=np.random.default_rng(seed),
+            batch_size=batch_size,
+            policy=policy,
+            device=device,
+            custom_logger=configure(log_dir, format_strs=[]),
+        )
+        trainer.train(n_batches=n_batches, progress_bar=False, log_interval=max(n_batches, 1))
     return BCPolicy(trainer.policy, obs_mean, obs_std, act_mean, act_std)
 
 
