@@ -28,6 +28,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from _policies import load_policy, policy_specs
 
 import oneact_gym  # noqa: F401  (registers the envs; before torch)
 
@@ -82,35 +83,27 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--task", default="push", choices=("push",), help="push only (one object)")
     parser.add_argument("--image-size", type=int, default=64, help="camera image side [px]")
-    parser.add_argument("--policy", action="append", required=True, metavar="NAME=DIR")
+    parser.add_argument("--policy", action="append", required=True, metavar="NAME=DIR[:CKPT]")
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--lost-m", type=float, default=0.06,
                         help="hand-object xy gap [m] beyond which the object was left behind")
     parser.add_argument("--csv", type=Path, default=None, help="also write one row per episode")
     args = parser.parse_args(argv)
-    specs = []
-    for spec in args.policy:
-        name, sep, folder = spec.partition("=")
-        if not sep or not name or not (Path(folder) / "policy.json").is_file():
-            parser.error(f"--policy {spec!r}: expected NAME=DIR with DIR a policy folder")
-        specs.append((name, Path(folder)))
-    if len({n for n, _ in specs}) < len(specs):
-        parser.error("--policy: each NAME once")
+    specs = policy_specs(parser, args.policy)
     if args.episodes < 1 or not args.lost_m > 0:
         parser.error("--episodes must be >= 1 and --lost-m > 0")
 
     import gymnasium as gym
 
     from oneact_gym.evaluation.envs import eval_env_kwargs
-    from oneact_gym.policies import ActionChunkPolicy
     from oneact_gym.tasks import EVAL_SEED, TASKS
 
     env = gym.make(TASKS[args.task].env_id, terminate_on_success=True,
                    **eval_env_kwargs("both", args.image_size))  # fmt: skip
     rows = []
     try:
-        for name, folder in specs:
-            policy = ActionChunkPolicy.load(folder, device="cpu")
+        for name, folder, ckpt in specs:
+            policy, _ = load_policy(folder, ckpt)
             for i in range(args.episodes):
                 rows.append({"policy": name, "scene_seed": EVAL_SEED + i,
                              **classify(episode_path(policy, env, EVAL_SEED + i), args.lost_m)})
@@ -121,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
           "push distance [m], share of it covered, last step the object moved")
     print("| policy | " + " | ".join(CLASSES) + " |")
     print("|---" * (1 + len(CLASSES)) + "|")
-    for name, _ in specs:
+    for name, _, _ in specs:
         cells = []
         for kind in CLASSES:
             sel = [r for r in rows if r["policy"] == name and r["class"] == kind]

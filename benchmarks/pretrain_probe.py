@@ -21,6 +21,7 @@ import time
 
 import oneact_gym  # noqa: F401
 import torch
+from _policies import load_policy, policy_specs
 
 from oneact_gym.policies import ActionChunkPolicy, ChunkDataset
 from oneact_gym.policies.pretrain import DECODERS, pretrain_keypoints
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", required=True, help="a camera dataset (oneact-gym augment)")
     parser.add_argument("--steps", default="0,500,2000", help="pretraining steps, comma list")
     parser.add_argument("--decoder", default="linear", help=f"comma list of {DECODERS}")
-    parser.add_argument("--policy", action="append", default=[], metavar="NAME=DIR",
+    parser.add_argument("--policy", action="append", default=[], metavar="NAME=DIR[:CKPT]",
                         help="also probe a trained policy's encoder (repeatable)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--set", nargs="*", default=[], help="ACTConfig KEY=JSON overrides")
@@ -79,14 +80,12 @@ def main(argv: list[str] | None = None) -> int:
         bad = [d for d in decoders if d not in DECODERS]
         if bad or any(s < 0 for s in steps):
             raise ValueError(f"decoders must be among {DECODERS} and steps >= 0")
-        policies = [spec.split("=", 1) for spec in args.policy]
-        if any(len(p) != 2 for p in policies):
-            raise ValueError("--policy takes NAME=DIR")
         import json
 
         overrides = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.set)}
     except ValueError as exc:
         parser.error(str(exc))
+    policies = policy_specs(parser, args.policy)
     torch.set_num_threads(1)
     ds = ChunkDataset.from_folder(args.data, cameras=("wrist", "iso"))
     train_ids, val_ids = ds.split(0.1, seed=args.seed)
@@ -116,8 +115,8 @@ def main(argv: list[str] | None = None) -> int:
                 mse = res.last_loss
             report("random init" if n == 0 else f"{decoder}, {n} steps", policy, mse,
                    time.perf_counter() - t0)  # fmt: skip
-    for name, folder in policies:
-        report(f"trained: {name}", ActionChunkPolicy.load(folder, device="cpu"), float("nan"), 0)
+    for name, folder, ckpt in policies:
+        report(f"trained: {name}", load_policy(folder, ckpt)[0], float("nan"), 0)
     print("\ncolumns: the scene vector's coordinates, x, y, z per body in the task's order "
           "(push: object, goal); each cell R^2 / RMSE [mm] on the validation frames "
           "(R^2 nan: a coordinate that does not vary)")

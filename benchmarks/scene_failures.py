@@ -24,37 +24,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-
-
-def _parse(spec: str) -> tuple[str, Path, Path | None]:
-    """``(name, folder, checkpoint or None)`` of ``NAME=DIR`` or ``NAME=DIR:CKPT``; raises
-    ``ValueError`` with the reason where the spec or its files are wrong."""
-    name, sep, where = spec.partition("=")
-    folder, _, ckpt = where.partition(":")
-    if not sep or not name or not folder:
-        raise ValueError("expected NAME=DIR or NAME=DIR:CHECKPOINT")
-    if not (Path(folder) / "policy.json").is_file():
-        raise ValueError(f"{folder} is no policy folder (no policy.json)")
-    if ckpt and not Path(ckpt).is_file():
-        raise ValueError(f"{ckpt}: no such checkpoint file")
-    return name, Path(folder), Path(ckpt) if ckpt else None
-
-
-def _load(folder: Path, ckpt: Path | None):
-    """``(policy, weights label)``: the folder's policy, with the checkpoint's model weights
-    where one is given."""
-    import torch
-
-    from oneact_gym.policies import ActionChunkPolicy
-
-    policy = ActionChunkPolicy.load(folder, device="cpu")
-    step = "best val/l1"
-    if ckpt is not None:
-        saved = torch.load(ckpt, map_location="cpu", weights_only=False)
-        policy.model.load_state_dict(saved["model"])
-        step = f"step {int(saved['step'])}"
-    policy.model.eval()
-    return policy, step
+from _policies import load_policy, policy_specs
 
 
 def _scenes(task: str, n: int) -> np.ndarray:
@@ -94,15 +64,7 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=8)
     parser.add_argument("--json", type=Path, default=None, help="also write per-scene successes")
     args = parser.parse_args()
-    specs = []
-    for spec in args.policy:  # every spec checked before the first evaluation
-        try:
-            specs.append(_parse(spec))
-        except ValueError as e:
-            parser.error(f"--policy {spec!r}: {e}")
-    names = [name for name, _, _ in specs]
-    if len(set(names)) < len(names):
-        parser.error(f"--policy: each NAME once, got {names}")
+    specs = policy_specs(parser, args.policy)  # every spec checked before the first evaluation
 
     from oneact_gym.wrappers import TemporalEnsembleWrapper
     from scipy.stats import mannwhitneyu
@@ -120,7 +82,7 @@ def main() -> None:
     print(f"| policy | weights | success | {heads} |")
     print("|---" * (3 + len(features)) + "|")
     for name, folder, ckpt in specs:
-        policy, step = _load(folder, ckpt)
+        policy, step = load_policy(folder, ckpt)
         result = evaluate_success(
             TemporalEnsembleWrapper(policy, mode="none"), TASKS[args.task].env_id, args.episodes,
             seed=EVAL_SEED, n_envs=args.envs, env_kwargs=eval_env_kwargs(args.obs, args.image_size),
