@@ -50,10 +50,7 @@ def probe(feats: torch.Tensor, ds: ChunkDataset, train_ids, val_ids) -> list[tup
     """``(R^2, RMSE [mm])`` on the validation frames of a ridge regression feats -> scene, one
     per scene coordinate (R^2 nan where the coordinate does not vary)."""
 
-    def rows(ids):
-        return torch.cat([torch.arange(int(ds.lengths[e])) + int(ds.offsets[e]) for e in ids])
-
-    tr, va = rows(train_ids.tolist()), rows(val_ids.tolist())
+    tr, va = ds.frame_rows(train_ids), ds.frame_rows(val_ids)
     x = torch.cat((feats, torch.ones(len(feats), 1)), dim=1).double()
     y = ds.scene.double()
     a = x[tr]

@@ -321,6 +321,13 @@ class ChunkDataset:
         return split_episode_ids(self.n_episodes, val_fraction, seed)
 
     # ------------------------------------------------------------------ sampling
+    def frame_rows(self, episode_ids: Tensor) -> Tensor:
+        """Row indices, into the concatenated arrays (``state``, ``images``, ...), of every
+        step of the episodes ``episode_ids``, in order."""
+        ids = episode_ids.tolist()
+        rows = [torch.arange(int(self.lengths[e])) + int(self.offsets[e]) for e in ids]
+        return torch.cat(rows) if rows else torch.zeros(0, dtype=torch.long)
+
     def gather(self, episode: Tensor, start: Tensor, chunk_size: int) -> ChunkBatch:
         """The samples starting at step ``start[i]`` of episode ``episode[i]`` (int64 tensors)."""
         episode = episode.long()

@@ -171,14 +171,6 @@ class PretrainResult:
     wall_time_s: float
 
 
-def _frame_rows(ds: ChunkDataset, episode_ids: Tensor) -> Tensor:
-    """Row indices of every frame of ``episode_ids`` in the dataset's concatenated arrays."""
-    rows = [torch.arange(int(ds.lengths[e])) + int(ds.offsets[e]) for e in episode_ids.tolist()]
-    if not rows:
-        raise ValueError("pretraining needs at least one training episode")
-    return torch.cat(rows)
-
-
 def pretrain_keypoints(
     model: ACTModel,
     dataset: ChunkDataset,
@@ -223,7 +215,9 @@ def pretrain_keypoints(
     for p in params:
         p.requires_grad_(True)
     optimizer = torch.optim.Adam(params, lr=lr)
-    rows = _frame_rows(dataset, episode_ids)
+    rows = dataset.frame_rows(episode_ids)
+    if rows.numel() == 0:
+        raise ValueError("pretraining needs at least one training episode")
     was_training = model.training
     model.train()
     first, recent = math.nan, []
