@@ -272,15 +272,15 @@ def _start_state(
     """
     cfg = policy.config
     seed = policy.seed if settings.seed is None else int(settings.seed)
+    train_ids, val_ids = ds.split(settings.val_fraction, seed=seed)
     if ckpt is None and getattr(cfg, "pretrain_steps", 0):
         # before the optimiser: it freezes the backbone where lr_backbone = 0
-        _pretrain(policy, ds, seed, settings)
+        _pretrain(policy, ds, train_ids, seed, settings)
     optimizer = _make_optimizer(policy)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, _lr_lambda(cfg.lr_schedule, cfg.warmup_steps, total_steps)
     )
     generator = torch.Generator().manual_seed(seed)
-    train_ids, val_ids = ds.split(settings.val_fraction, seed=seed)
     state = TrainState(
         policy=policy,
         dataset=ds,
@@ -316,12 +316,16 @@ def _start_state(
 
 
 def _pretrain(
-    policy: TrainablePolicy, ds: ChunkDataset, seed: int, settings: TrainSettings
+    policy: TrainablePolicy,
+    ds: ChunkDataset,
+    train_ids: torch.Tensor,
+    seed: int,
+    settings: TrainSettings,
 ) -> PretrainResult:
-    """``config.pretrain_steps`` of the spatial autoencoder on the training split's frames
-    (:mod:`oneact_gym.policies.pretrain`), seeded by ``seed``; a bar and a summary line."""
+    """``config.pretrain_steps`` of the spatial autoencoder on the frames of ``train_ids`` (the
+    training split; :mod:`oneact_gym.policies.pretrain`), seeded by ``seed``; a bar and a
+    summary line."""
     cfg = policy.config
-    train_ids, _ = ds.split(settings.val_fraction, seed=seed)
     torch.manual_seed(seed)  # the random shifts
     bar = progress(total=cfg.pretrain_steps, desc="pretrain camera keypoints", unit="step") \
         if settings.progress_bar else None  # fmt: skip
