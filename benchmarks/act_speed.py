@@ -7,13 +7,14 @@
 Cases: ``state-cpu`` (state + scene input, ``cpu`` preset), ``pixel-paper`` (2 cameras at
 96 px + state, ``paper`` preset, randomly initialised ResNet18s: the speed does not depend on the
 weights), ``pixel-cpu-resnet18`` (the ``cpu`` transformer on two full ResNet18 trunks at 64 px)
-and ``cpu-pixels`` (the CPU camera preset at 64 px). ``--set KEY=JSON`` and ``--image-size``
-change the camera cases' config (the candidate sweep of docs/act.md). Data are synthetic
-episodes held in memory (:mod:`oneact_gym.policies.synthetic`), so the figures time the real
-training loop (:meth:`ActionChunkPolicy.learn`: batch gather, forward, backward, AdamW) without
-disk reads. Targets: pixel-paper inference under 40 ms (one 25 Hz control tick), state-cpu under
-5 ms, cpu-pixels under 10 ms. The load average is printed because other processes on the
-machine slow every figure down.
+and ``cpu-pixels`` (the CPU camera preset at 64 px; ``-frozen``: with its camera encoder frozen
+and the keypoints cached, ``-frozen-nocache``: frozen, run on every batch). ``--set KEY=JSON``
+and ``--image-size`` change the camera cases' config (the candidate sweep of docs/act.md). Data
+are synthetic episodes held in memory (:mod:`oneact_gym.policies.synthetic`), so the figures
+time the real training loop (:meth:`ActionChunkPolicy.learn`: batch gather, forward, backward,
+AdamW) without disk reads. Targets: pixel-paper inference under 40 ms (one 25 Hz control
+tick), state-cpu under 5 ms, cpu-pixels under 10 ms. The load average is printed because other
+processes on the machine slow every figure down.
 """
 
 from __future__ import annotations
@@ -41,8 +42,19 @@ CASES = {
         preset="cpu-pixels", cameras=_CAMS, image_size=64, n_episodes=40, train_steps=20,
         predict_calls=100,
     ),
+    # issue #24: the same with a frozen encoder, its keypoints cached (8 versions a frame) or
+    # computed on every batch
+    "cpu-pixels-frozen": dict(
+        preset="cpu-pixels", cameras=_CAMS, image_size=64, n_episodes=40, train_steps=60,
+        predict_calls=100, act={"freeze_encoder": True, "feature_cache_shifts": 8},
+    ),
+    "cpu-pixels-frozen-nocache": dict(
+        preset="cpu-pixels", cameras=_CAMS, image_size=64, n_episodes=40, train_steps=20,
+        predict_calls=100, act={"freeze_encoder": True, "feature_cache_shifts": 0},
+    ),
 }  # fmt: skip
-TARGET_MS = {"state-cpu": 5.0, "pixel-paper": 40.0, "pixel-cpu-resnet18": 40.0, "cpu-pixels": 10.0}
+TARGET_MS = {"state-cpu": 5.0, "pixel-paper": 40.0, "pixel-cpu-resnet18": 40.0, "cpu-pixels": 10.0,
+             "cpu-pixels-frozen": 10.0, "cpu-pixels-frozen-nocache": 10.0}  # fmt: skip
 
 
 def _cpu_name() -> str:
@@ -84,7 +96,8 @@ def bench_case(
             image_size=image_size,
         )
         ds = ChunkDataset.from_folder(d)
-    overrides = {"pretrained_backbone": False, **(overrides or {})} if spec["cameras"] else {}
+    overrides = {"pretrained_backbone": False, **spec.get("act", {}), **(overrides or {})} \
+        if spec["cameras"] else {}  # fmt: skip
     policy = ActionChunkPolicy.from_dataset(ds, preset=spec["preset"], device=device, **overrides)
     cfg = policy.config
     n_params = sum(p.numel() for p in policy.model.parameters())

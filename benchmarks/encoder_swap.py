@@ -4,7 +4,9 @@ Trains a ``cpu-pixels`` policy with training seed ``--seed`` whose camera encode
 backbones and spatial-softmax keypoint heads) starts from another trained policy's
 (``--encoder-from``); everything else starts as that seed's own run does, so against the
 seed's plain run the encoder is the only difference. ``--freeze`` keeps the borrowed encoder
-fixed (backbones and keypoint heads); without it the encoder is fine-tuned at the preset's rate.
+fixed (backbones and keypoint heads; ``ACTConfig.freeze_encoder``), and ``--cache-shifts N``
+computes its keypoints once per frame (N versions, :mod:`oneact_gym.policies.feature_cache`)
+instead of on every batch; without ``--freeze`` the encoder is fine-tuned at the preset's rate.
 Then plain chunking (and adaptive+reset) on the main job's 50 scenes.
 
     python benchmarks/encoder_swap.py --data DP --encoder-from M0 --seed 1 --freeze --out swap_s1
@@ -26,28 +28,19 @@ from pathlib import Path
 
 import oneact_gym  # noqa: F401  (registers the envs; before torch)
 
-ENCODER = ("backbones.", "keypoints.")
 MODES = ("none", "adaptive+reset")
 
 
-def build(ds, seed: int, source: Path, freeze: bool):
-    """The seed's fresh policy with ``source``'s encoder weights (frozen with ``freeze``)."""
+def build(ds, seed: int, source: Path, freeze: bool, cache_shifts: int = 0):
+    """The seed's fresh policy with ``source``'s encoder weights (frozen with ``freeze``; then
+    ``cache_shifts`` keypoint versions per frame are cached, 0: the encoder runs each batch)."""
     from oneact_gym.policies import ActionChunkPolicy
+    from oneact_gym.policies.feature_cache import copy_encoder
 
+    frozen = {"freeze_encoder": True, "feature_cache_shifts": cache_shifts} if freeze else {}
     policy = ActionChunkPolicy.from_dataset(ds, preset="cpu-pixels", device="cpu", seed=seed,
-                                            **({"lr_backbone": 0.0} if freeze else {}))  # fmt: skip
-    donor = ActionChunkPolicy.load(source, device="cpu")
-    if donor.config.cameras != policy.config.cameras or donor.config.image_size != \
-            policy.config.image_size or donor.config.backbone != policy.config.backbone:
-        raise ValueError(f"{source}: its encoder reads other cameras, images or backbone")
-    weights = {k: v for k, v in donor.model.state_dict().items() if k.startswith(ENCODER)}
-    missing, unexpected = policy.model.load_state_dict(weights, strict=False)
-    if unexpected or any(k.startswith(ENCODER) for k in missing):
-        raise ValueError(f"{source}: encoder weights do not fit ({unexpected or missing})")
-    if freeze:
-        for name, p in policy.model.named_parameters():
-            if name.startswith(ENCODER):
-                p.requires_grad_(False)
+                                            **frozen)  # fmt: skip
+    copy_encoder(policy, source)
     return policy
 
 
@@ -59,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1, help="training seed")
     parser.add_argument("--steps", type=int, default=6000)
     parser.add_argument("--freeze", action="store_true", help="keep the borrowed encoder fixed")
+    parser.add_argument("--cache-shifts", type=int, default=0,
+                        help="with --freeze: keypoint versions cached per frame (0: no cache, "
+                             "the encoder runs on every batch, as in the first swap runs)")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--episodes", type=int, default=50)
     args = parser.parse_args(argv)
@@ -66,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--encoder-from {args.encoder_from}: no policy folder (no policy.json)")
     if args.steps < 1 or args.episodes < 1:
         parser.error("--steps and --episodes must be >= 1")
+    if args.cache_shifts and not args.freeze:
+        parser.error("--cache-shifts caches a frozen encoder's keypoints: add --freeze")
     from oneact_gym.evaluation import evaluate_success
     from oneact_gym.evaluation.envs import eval_env_kwargs
     from oneact_gym.policies import ActionChunkPolicy, ChunkDataset
@@ -74,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     from oneact_gym.wrappers import TemporalEnsembleWrapper
 
     tag = f"encoder of {args.encoder_from.name}{', frozen' if args.freeze else ''}"
+    tag += f", {args.cache_shifts} cached versions" if args.cache_shifts else ""
     curve = args.out / "curve.csv"
     if not curve.exists():
         model_dir = args.out / "model"
@@ -82,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             policy = ActionChunkPolicy.load(model_dir, device="cpu")
         else:
             train_dir = args.out / "train"
-            policy = build(ds, args.seed, args.encoder_from, args.freeze)
+            policy = build(ds, args.seed, args.encoder_from, args.freeze, args.cache_shifts)
             t0 = time.perf_counter()
             # the settings of steps_curve.py's runs (ensure_policy): the last weights are kept
             policy.learn(ds, args.steps, progress_bar=False, tensorboard_log=None,

@@ -5,7 +5,8 @@ One module per concept: ``config`` (the validated config and presets), ``act`` (
 ``action_chunk_policy`` (the policy users hold), ``serialization`` (the saved-policy folder),
 ``training`` (the loop), ``callbacks`` (checkpoint, validation, TensorBoard, evaluation,
 progress), ``checkpoint`` (``last.pt`` / ``prev.pt``), ``train_state`` (what the loop and its
-callbacks share, and the ``TrainResult``).
+callbacks share, and the ``TrainResult``), ``pretrain`` and ``feature_cache`` (the camera
+encoder pretrained, frozen, its keypoints cached).
 
 Names are imported lazily (PEP 562), so importing the package -- which the CLI does for
 ``oneact-gym --help`` -- does not import torch.

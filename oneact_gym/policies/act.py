@@ -356,6 +356,27 @@ class ACTModel(nn.Module):
         """Parameters of the camera backbones (they get ``lr_backbone``)."""
         return [p for p in self.backbones.parameters()]
 
+    def encoder_modules(self) -> list[nn.Module]:
+        """The camera encoder: the backbones and (keypoint tokens) the spatial-softmax heads;
+        the projection of their output into tokens belongs to the transformer's side."""
+        return [self.backbones] + ([self.keypoints] if self.keypoints is not None else [])
+
+    def freeze_encoder(self) -> None:
+        """Keep the camera encoder fixed from now on: no gradients, and in eval mode whatever
+        :meth:`train` is asked (a ResNet's batch norms keep their running statistics)."""
+        for module in self.encoder_modules():
+            module.requires_grad_(False)
+            module.eval()
+        self._encoder_frozen = True
+
+    def train(self, mode: bool = True) -> ACTModel:
+        """``nn.Module.train``; a frozen encoder (:meth:`freeze_encoder`) stays in eval mode."""
+        super().train(mode)
+        if getattr(self, "_encoder_frozen", False):
+            for module in self.encoder_modules():
+                module.eval()
+        return self
+
     def encode_style(
         self, state: Tensor, actions: Tensor, is_pad: Tensor | None
     ) -> tuple[Tensor, Tensor]:
@@ -397,11 +418,27 @@ class ACTModel(nn.Module):
         """Backbone ``index`` on prepared images (N, 3, h, w) -> tokens (N, n, d)."""
         f = self.backbones[index](x)
         if self.keypoints is not None:
-            points = self.keypoints[index](f)  # (N, K, 2)
-            if self.config.image_tokens == "camera":
-                return self.input_proj(points.flatten(1))[:, None]  # (N, 1, d)
-            return self.input_proj(points)  # (N, K, d)
+            return self._point_tokens(self.keypoints[index](f))
         return self.input_proj(f).flatten(2).transpose(1, 2)  # (N, fh * fw, d)
+
+    def _point_tokens(self, points: Tensor) -> Tensor:
+        """One camera's keypoints (N, K, 2) -> its tokens (N, 1, d) or (N, K, d)."""
+        if self.config.image_tokens == "camera":
+            return self.input_proj(points.flatten(1))[:, None]  # (N, 1, d)
+        return self.input_proj(points)  # (N, K, d)
+
+    def camera_points(self, images: Tensor, augment: bool = False) -> Tensor:
+        """The encoder alone: (B, n_cams, h, w, 3) uint8 images -> their spatial-softmax
+        keypoints (B, n_cams, K, 2), (x, y) in [-1, 1]; ``augment``: shift the images first
+        (``config.random_shift``, torch's global generator). Keypoint tokens only."""
+        if self.keypoints is None:
+            raise ValueError("camera_points needs image_tokens 'keypoints' or 'camera'")
+        out = []
+        for i in range(images.shape[1]):
+            b = 0 if len(self.backbones) == 1 else i
+            x = self._prep_image(images[:, i], augment=augment)
+            out.append(self.keypoints[b](self.backbones[b](x)))
+        return torch.stack(out, dim=1)
 
     def _image_tokens(self, images: Tensor) -> Tensor:
         """(B, n_cams, h, w, 3) uint8 or (B, n_cams, 3, h, w) float in [0, 1] -> (B, n, d)."""
@@ -451,6 +488,7 @@ class ACTModel(nn.Module):
         return_aux: bool = False,
         prefix: Tensor | None = None,
         prefix_len: Tensor | None = None,
+        image_points: Tensor | None = None,
     ) -> tuple[Tensor, ...]:
         """Predict a normalised action chunk.
 
@@ -469,6 +507,8 @@ class ACTModel(nn.Module):
                 position ``j`` (``config.rtc_max_prefix > 0`` only); with ``prefix_len`` (B,)
                 ints, the first ``prefix_len[b]`` are read: the decoder query of each such
                 position gets the projected action added. ``None``: plain ACT.
+            image_points: (B, n_cams, K, 2) keypoints of the images (:meth:`camera_points`),
+                read instead of ``images``: a frozen encoder's feature cache in training.
 
         Returns:
             ``(chunk, mu, logvar)``: chunk (B, H, action_dim); mu/logvar (B, latent_dim) or
@@ -494,9 +534,14 @@ class ACTModel(nn.Module):
         pos = [self.low_pos.expand(B, -1, -1)]
         aux = None
         if self.cameras:
-            if images is None:
+            if image_points is not None:  # a frozen encoder's cached keypoints
+                image_tokens = torch.cat(
+                    [self._point_tokens(image_points[:, i]) for i in range(len(self.cameras))], 1
+                )
+            elif images is None:
                 raise ValueError(f"this model reads cameras {self.cameras}: pass images=")
-            image_tokens = self._image_tokens(images)
+            else:
+                image_tokens = self._image_tokens(images)
             tokens.append(image_tokens)
             pos.append(self.image_pos.expand(B, -1, -1))
             if return_aux and self.aux_scene_head is not None:

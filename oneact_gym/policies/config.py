@@ -28,6 +28,7 @@ __all__ = [
     "ACTConfig",
     "BACKBONES",
     "IMAGE_TOKENS",
+    "MAX_CACHE_SHIFTS",
     "MAX_SIZES",
     "PRESETS",
     "PRESET_DEFAULT_STEPS",
@@ -74,6 +75,10 @@ MAX_SIZES: dict[str, int] = {
     "n_keypoints": 4096,
     "image_side": 4096,
 }
+
+#: the most keypoint versions per frame the feature cache of a frozen encoder holds
+#: (``feature_cache_shifts``): 64 x 2 cameras x 32 keypoints x 2 floats = 32 KiB a frame
+MAX_CACHE_SHIFTS = 64
 
 
 def _check_real(name: str, value: Any) -> None:
@@ -127,6 +132,17 @@ class ACTConfig:
             autoencoder, whose keypoints must reconstruct a downsampled grey copy of each
             training image; the dataset's own images only, no labels. 0 = off. Needs cameras and
             keypoint tokens (``image_tokens`` ``"keypoints"`` or ``"camera"``).
+        freeze_encoder: keep the camera encoder (the backbones and the spatial-softmax heads)
+            fixed in training: its weights come from pretraining, ImageNet
+            (``pretrained_backbone``) or another policy
+            (:meth:`~oneact_gym.policies.ActionChunkPolicy.load_encoder`), and the rest of the
+            network trains on its output. With keypoint tokens the keypoints of every frame are
+            computed once, before the first step (:mod:`oneact_gym.policies.feature_cache`),
+            and training reads them instead of the images. Needs cameras.
+        feature_cache_shifts: versions of each frame's keypoints in that cache: the unshifted
+            image and ``feature_cache_shifts - 1`` randomly shifted copies (``random_shift``
+            px), one drawn per training sample, so the frozen encoder keeps the shift
+            augmentation. 0 turns the cache off (the frozen encoder then runs on every batch).
         rtc_max_prefix: training-time real-time chunking (#28): the decoder also reads the first
             ``d`` actions of the chunk (the actions already committed while the chunk is being
             computed), ``d`` drawn uniformly from ``0 .. rtc_max_prefix`` per training sample
@@ -171,6 +187,8 @@ class ACTConfig:
     random_shift: int = 0
     aux_scene_weight: float = 0.0
     pretrain_steps: int = 0
+    freeze_encoder: bool = False
+    feature_cache_shifts: int = 8
     rtc_max_prefix: int = 0
     rtc_prefix_dropout: float = 0.0
     rtc_prefix_noise: float = 0.0
@@ -222,7 +240,7 @@ class ACTConfig:
     def _validate(self) -> None:
         for name in ("dropout", "kl_weight", "lr", "lr_backbone", "weight_decay"):
             _check_real(name, getattr(self, name))
-        for name in ("use_scene", "shared_backbone", "pretrained_backbone"):
+        for name in ("use_scene", "shared_backbone", "pretrained_backbone", "freeze_encoder"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
@@ -329,6 +347,7 @@ class ACTConfig:
                 "pretrain_steps > 0 pretrains the spatial-softmax keypoints of the cameras: it "
                 "needs cameras and image_tokens='keypoints' or 'camera' (the cpu-pixels preset)"
             )
+        self._check_frozen_encoder()
         if self.cameras:
             h, w = self.image_size
             stride = BACKBONES[self.backbone][1]
@@ -342,6 +361,20 @@ class ACTConfig:
                     f"random_shift={shift} px is more than a quarter of the {h} x {w} image: "
                     f"use at most {min(h, w) // 4}"
                 )
+
+    def _check_frozen_encoder(self) -> None:
+        """``freeze_encoder`` and ``feature_cache_shifts``."""
+        n = self.feature_cache_shifts
+        if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= MAX_CACHE_SHIFTS:
+            raise ValueError(
+                f"feature_cache_shifts must be an integer in 0..{MAX_CACHE_SHIFTS} (0: no "
+                f"cache), got {n!r}"
+            )
+        if self.freeze_encoder and not self.cameras:
+            raise ValueError(
+                "freeze_encoder keeps the camera encoder fixed: it needs cameras (a state "
+                "policy has no encoder to freeze)"
+            )
 
     # ------------------------------------------------------------------ (de)serialisation
     def to_dict(self) -> dict[str, Any]:

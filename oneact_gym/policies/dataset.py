@@ -46,6 +46,9 @@ class ChunkBatch:
         is_pad: (B, H) bool, True past the episode's end.
         episode: (B,) episode index of each sample.
         start: (B,) start step of each sample.
+        image_points: (B, n_cams, K, 2) keypoints of the images from a frozen encoder's cache
+            (:mod:`oneact_gym.policies.feature_cache`), which the network then reads instead
+            of ``images``; ``None`` otherwise.
     """
 
     state: Tensor
@@ -55,6 +58,7 @@ class ChunkBatch:
     is_pad: Tensor
     episode: Tensor
     start: Tensor
+    image_points: Tensor | None = None
 
     def to(self, device: torch.device | str) -> ChunkBatch:
         """The batch on ``device`` (non-blocking copies)."""
@@ -70,6 +74,7 @@ class ChunkBatch:
             is_pad=mv(self.is_pad),
             episode=self.episode,
             start=self.start,
+            image_points=mv(self.image_points),
         )
 
     def __len__(self) -> int:
@@ -85,6 +90,7 @@ class ChunkBatch:
             is_pad=self.is_pad[lo:hi],
             episode=self.episode[lo:hi],
             start=self.start[lo:hi],
+            image_points=None if self.image_points is None else self.image_points[lo:hi],
         )
 
     def select_cameras(self, index: Tensor | None) -> ChunkBatch:

@@ -143,6 +143,7 @@ class ACTProcessor:
             "state": self.normalize("state", batch.state),
             "scene": self.normalize("scene", batch.scene) if self.config.use_scene else None,
             "images": batch.images if self.config.cameras else None,
+            **({"image_points": batch.image_points} if batch.image_points is not None else {}),
         }
 
     def prefix_inputs(self, prefix: Any, prefix_len: Any = None) -> dict[str, Tensor]:

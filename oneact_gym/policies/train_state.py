@@ -129,6 +129,7 @@ class TrainState:
     logged: dict[str, float] | None = None
     stop_signal: str | None = None
     stopped_early: bool = False
+    feature_cache: Any = None  # a frozen encoder's KeypointCache (feature_cache.py), or None
 
     def at(self, every: int) -> bool:
         """Whether this step is a multiple of ``every`` or the last one."""

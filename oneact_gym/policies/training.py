@@ -62,6 +62,7 @@ from oneact_gym.policies.devices import (
     torch_threads,
 )
 from oneact_gym.policies.distributed import DistributedTraining, from_env
+from oneact_gym.policies.feature_cache import KeypointCache, build_keypoint_cache
 from oneact_gym.policies.pretrain import PretrainResult, pretrain_keypoints
 from oneact_gym.policies.train_state import TrainablePolicy, TrainResult, TrainState
 
@@ -242,7 +243,7 @@ def _make_optimizer(policy: TrainablePolicy) -> torch.optim.Optimizer:
     bb_ids = {id(p) for p in backbone}
     rest = [p for p in policy.model.parameters() if id(p) not in bb_ids and p.requires_grad]
     groups: list[dict[str, Any]] = [{"params": rest, "lr": cfg.lr}]
-    if backbone:
+    if backbone and not cfg.freeze_encoder:  # a frozen encoder gets no optimiser state
         if cfg.lr_backbone > 0:
             groups.append({"params": backbone, "lr": cfg.lr_backbone})
         else:
@@ -276,6 +277,8 @@ def _start_state(
     if ckpt is None and getattr(cfg, "pretrain_steps", 0):
         # before the optimiser: it freezes the backbone where lr_backbone = 0
         _pretrain(policy, ds, train_ids, seed, settings)
+    if cfg.freeze_encoder:
+        policy.model.freeze_encoder()  # before the optimiser, which then leaves it out
     optimizer = _make_optimizer(policy)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, _lr_lambda(cfg.lr_schedule, cfg.warmup_steps, total_steps)
@@ -312,7 +315,39 @@ def _start_state(
             torch.cuda.manual_seed_all(seed)
     state.start_step = state.step
     state.last_val = state.best_val
+    state.feature_cache = _feature_cache(policy, ds, seed, settings)
     return state
+
+
+def _feature_cache(
+    policy: TrainablePolicy, ds: ChunkDataset, seed: int, settings: TrainSettings
+) -> KeypointCache | None:
+    """The keypoint cache of a frozen encoder with keypoint tokens
+    (:mod:`~oneact_gym.policies.feature_cache`), built from the weights training starts from
+    (a resumed run's included); ``None`` where the encoder trains or no cache is asked for."""
+    cfg = policy.config
+    if not (cfg.freeze_encoder and cfg.feature_cache_shifts and policy.model.keypoints is not None):
+        return None
+    n = int(ds.images.shape[0]) if ds.images is not None else 0
+    bar = progress(total=n, desc="cache frozen keypoints", unit="frame") \
+        if settings.progress_bar else None  # fmt: skip
+    on_batch = None if bar is None else (lambda k: bar.update(k - bar.n))
+    t0 = time.perf_counter()
+    try:
+        cache = build_keypoint_cache(
+            policy.model, ds, _camera_index(policy, ds), cfg.feature_cache_shifts, seed,
+            device=policy.device, on_batch=on_batch,
+        )  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+    if settings.is_verbose:
+        print(
+            f"cached the frozen encoder's keypoints: {n} frames x {cache.versions} versions "
+            f"({cache.nbytes / 2**20:.1f} MiB, {duration(time.perf_counter() - t0)})",
+            flush=True,
+        )
+    return cache
 
 
 def _pretrain(
@@ -429,6 +464,8 @@ def _update(
     gradients are averaged over ranks and the losses too (:mod:`.distributed`)."""
     policy, cfg = state.policy, state.policy.config
     batch = state.dataset.sample(cfg.batch_size, cfg.chunk_size, state.generator, state.train_ids)
+    if state.feature_cache is not None:
+        batch = state.feature_cache.attach(batch, state.generator)
     if ddp is not None:
         batch = ddp.shard(batch)
     batch = batch.select_cameras(state.camera_index).to(policy.device)

@@ -1,0 +1,156 @@
+"""A frozen camera encoder (issue #24): its weights copied from another policy, its keypoints
+computed once per frame (the feature cache) and read by training instead of the images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from act_helpers import CAMS, _one_torch_thread, camera_obs, pixel_dataset, pixel_policy  # noqa: F401
+
+from oneact_gym.policies.config import make_config
+from oneact_gym.policies.feature_cache import (
+    ENCODER_PREFIXES,
+    KeypointCache,
+    build_keypoint_cache,
+    copy_encoder,
+)
+
+QUIET = dict(progress_bar=False, tensorboard_log=None, val_fraction=0.0)
+
+
+@pytest.fixture(scope="module")
+def pixel_ds(tmp_path_factory):
+    return pixel_dataset(tmp_path_factory.mktemp("cache"), n_episodes=4, length=12)
+
+
+def _split(policy) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """Copies of (the encoder's tensors, every other tensor)."""
+    enc, rest = {}, {}
+    for k, v in policy.model.state_dict().items():
+        (enc if k.startswith(ENCODER_PREFIXES) else rest)[k] = v.clone()
+    return enc, rest
+
+
+def _encoder(policy) -> dict[str, torch.Tensor]:
+    return _split(policy)[0]
+
+
+@pytest.mark.parametrize(
+    "preset, fields, match",
+    [("cpu", {"freeze_encoder": True}, "freeze_encoder keeps the camera encoder fixed: it needs"),
+     ("cpu-pixels", {"freeze_encoder": 1}, "freeze_encoder must be true or false"),
+     ("cpu-pixels", {"feature_cache_shifts": -1}, "feature_cache_shifts must be an integer in 0"),
+     ("cpu-pixels", {"feature_cache_shifts": 65}, "feature_cache_shifts must be an integer in 0"),
+     ("cpu-pixels", {"feature_cache_shifts": 2.0}, "feature_cache_shifts must be an integer")],
+)  # fmt: skip
+def test_the_fields_are_checked(preset, fields, match):
+    cams = () if preset == "cpu" else CAMS
+    with pytest.raises(ValueError, match=match):
+        make_config(preset, cameras=cams, **fields)
+
+
+def test_version_zero_is_what_the_encoder_sees_at_inference(pixel_ds):
+    """The cache's unshifted version equals the encoder on the images (eval mode); the shifted
+    versions differ from it, are seeded, and leave the caller's RNG as it was; the network
+    reads the cached keypoints exactly as it reads the images."""
+    p = pixel_policy(pixel_ds, random_shift=2)
+    p.model.eval()
+    torch.manual_seed(123)
+    expected_next = torch.rand(1)
+    torch.manual_seed(123)
+    cache = build_keypoint_cache(p.model, pixel_ds, None, versions=3, seed=5)
+    assert torch.equal(torch.rand(1), expected_next)  # the global RNG untouched
+    n = pixel_ds.images.shape[0]
+    assert cache.points.shape == (n, 3, 2, 4, 2) and cache.versions == 3
+    assert cache.nbytes == n * 3 * 2 * 4 * 2 * 4
+    with torch.no_grad():
+        direct = p.model.camera_points(pixel_ds.images)
+    torch.testing.assert_close(cache.points[:, 0], direct, rtol=0, atol=1e-5)
+    assert not torch.allclose(cache.points[:, 1], direct, atol=1e-3)  # the shifted copies
+    again = build_keypoint_cache(p.model, pixel_ds, None, versions=3, seed=5)
+    assert torch.equal(again.points, cache.points)
+    other = build_keypoint_cache(p.model, pixel_ds, None, versions=3, seed=6)
+    assert not torch.equal(other.points[:, 1:], cache.points[:, 1:])
+    # no shift augmentation: one version is all there is
+    flat = pixel_policy(pixel_ds, random_shift=0)
+    assert build_keypoint_cache(flat.model, pixel_ds, None, versions=8, seed=0).versions == 1
+
+    batch = pixel_ds.gather(torch.tensor([0, 2, 3]), torch.tensor([0, 5, 11]), 8)
+    fixed = KeypointCache(points=cache.points[:, :1], offsets=cache.offsets)
+    cached = fixed.attach(batch, torch.Generator().manual_seed(0))
+    assert cached.images is None and cached.image_points.shape == (3, 2, 4, 2)
+    with torch.no_grad():
+        a = p.model(**p.model_inputs(batch))[0]
+        b = p.model(**p.model_inputs(cached))[0]
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-5)
+
+
+def test_the_camera_order_of_the_policy_is_cached(pixel_ds):
+    p = pixel_policy(pixel_ds)
+    cache = build_keypoint_cache(p.model, pixel_ds, None, versions=1, seed=0)
+    swapped = build_keypoint_cache(p.model, pixel_ds, torch.tensor([1, 0]), versions=1, seed=0)
+    with torch.no_grad():
+        direct = p.model.camera_points(pixel_ds.images[:, [1, 0]])
+    torch.testing.assert_close(swapped.points[:, 0], direct, rtol=0, atol=1e-5)
+    assert not torch.allclose(swapped.points, cache.points)
+
+
+def test_training_with_a_frozen_encoder(pixel_ds, tmp_path, capsys):
+    """The encoder stays as it was, the rest trains; same seed, same weights; a stopped run
+    resumes to the weights of an uninterrupted one (the cache is rebuilt from the checkpoint)."""
+    p = pixel_policy(pixel_ds, random_shift=2, freeze_encoder=True, feature_cache_shifts=4)
+    before = {k: v.clone() for k, v in p.model.state_dict().items()}
+    p.learn(pixel_ds, 5, verbose=True, **QUIET)
+    out = capsys.readouterr().out
+    assert "cached the frozen encoder's keypoints: 48 frames x 4 versions" in out
+    after = p.model.state_dict()
+    changed = {k for k in after if not torch.equal(after[k], before[k])}
+    assert changed and not any(k.startswith(ENCODER_PREFIXES) for k in changed)
+    assert all(not m.training for m in p.model.encoder_modules())
+    p.model.train()
+    assert p.model.training and not p.model.backbones.training  # a frozen encoder stays in eval
+    p.model.eval()
+
+    q = pixel_policy(pixel_ds, random_shift=2, freeze_encoder=True, feature_cache_shifts=4)
+    q.learn(pixel_ds, 5, **QUIET)
+    obs = camera_obs(pixel_ds, [0, 7])
+    np.testing.assert_array_equal(p.predict_chunk(obs), q.predict_chunk(obs))
+
+    half = pixel_policy(pixel_ds, random_shift=2, freeze_encoder=True, feature_cache_shifts=4)
+    half.learn(pixel_ds, 2, out_dir=tmp_path / "r", checkpoint_every=1, **QUIET)
+    again = pixel_policy(pixel_ds, random_shift=2, freeze_encoder=True, feature_cache_shifts=4)
+    again.learn(pixel_ds, 5, out_dir=tmp_path / "r", resume=True, **QUIET)
+    np.testing.assert_array_equal(again.predict_chunk(obs), p.predict_chunk(obs))
+
+
+def test_without_the_cache_the_frozen_encoder_runs_on_each_batch(pixel_ds, capsys):
+    p = pixel_policy(pixel_ds, random_shift=2, freeze_encoder=True, feature_cache_shifts=0)
+    enc = _encoder(p)
+    p.learn(pixel_ds, 3, verbose=True, **QUIET)
+    assert "cached the frozen encoder" not in capsys.readouterr().out
+    assert all(torch.equal(v, p.model.state_dict()[k]) for k, v in enc.items())
+    grid = pixel_policy(pixel_ds, image_tokens="grid", freeze_encoder=True)  # no keypoints
+    enc = _encoder(grid)
+    grid.learn(pixel_ds, 2, verbose=True, **QUIET)
+    assert "cached the frozen encoder" not in capsys.readouterr().out
+    assert all(torch.equal(v, grid.model.state_dict()[k]) for k, v in enc.items())
+
+
+def test_copy_encoder_takes_the_encoder_only(pixel_ds, tmp_path):
+    donor = pixel_policy(pixel_ds).learn(pixel_ds, 3, **QUIET)
+    donor.save(tmp_path / "donor")
+    p = pixel_policy(pixel_ds)
+    torch.manual_seed(0)
+    for t in p.model.parameters():  # make every tensor differ from the donor's
+        t.data.add_(torch.randn_like(t) * 0.1)
+    rest = _split(p)[1]
+    n = copy_encoder(p, tmp_path / "donor")
+    assert n == len(_encoder(donor)) > 0
+    assert all(torch.equal(v, p.model.state_dict()[k]) for k, v in _encoder(donor).items())
+    assert all(torch.equal(v, p.model.state_dict()[k]) for k, v in rest.items())
+
+    with pytest.raises(ValueError, match="its n_keypoints is 4, this policy's 6"):
+        copy_encoder(pixel_policy(pixel_ds, n_keypoints=6), donor)
+    with pytest.raises(ValueError, match="its backbone is 'conv', this policy's 'resnet18-layer1'"):
+        copy_encoder(pixel_policy(pixel_ds, backbone="resnet18-layer1"), donor)
