@@ -32,18 +32,9 @@ RIDGE = 1e-3
 def keypoints(policy: ActionChunkPolicy, ds: ChunkDataset, batch: int = 256) -> torch.Tensor:
     """(N, n_cams * K * 2) keypoints of every frame, in eval mode (no shift)."""
     model = policy.model.eval()
-    assert model.keypoints is not None
-    out = []
     with torch.no_grad():
-        for lo in range(0, ds.n_steps, batch):
-            imgs = ds.images[lo : lo + batch]
-            feats = []
-            for cam in range(imgs.shape[1]):
-                j = 0 if len(model.backbones) == 1 else cam
-                x = model._prep_image(imgs[:, cam], augment=False)
-                feats.append(model.keypoints[j](model.backbones[j](x)).flatten(1))
-            out.append(torch.cat(feats, dim=1))
-    return torch.cat(out)
+        return torch.cat([model.camera_points(ds.images[lo : lo + batch]).flatten(1)
+                          for lo in range(0, ds.n_steps, batch)])  # fmt: skip
 
 
 def probe(feats: torch.Tensor, ds: ChunkDataset, train_ids, val_ids) -> list[tuple[float, float]]:

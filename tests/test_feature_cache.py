@@ -154,3 +154,50 @@ def test_copy_encoder_takes_the_encoder_only(pixel_ds, tmp_path):
         copy_encoder(pixel_policy(pixel_ds, n_keypoints=6), donor)
     with pytest.raises(ValueError, match="its backbone is 'conv', this policy's 'resnet18-layer1'"):
         copy_encoder(pixel_policy(pixel_ds, backbone="resnet18-layer1"), donor)
+
+
+def _one_line(capsys, argv) -> str:
+    """``oneact-gym argv`` in-process: exit 2 and one stderr line, returned."""
+    from oneact_gym.cli import main
+
+    code = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and ": error: " in err[0], err
+    return err[0]
+
+
+def test_train_encoder_from_on_the_command_line(tmp_path, capsys):
+    """``oneact-gym train --encoder-from DONOR --set freeze_encoder=true``: the donor's encoder,
+    kept; a missing or unfitting donor and ``--resume`` with it are one line each."""
+    from oneact_gym.cli import main
+    from oneact_gym.policies import ActionChunkPolicy
+    from oneact_gym.policies.synthetic import write_synthetic_dataset
+
+    data = write_synthetic_dataset(tmp_path / "d", n_episodes=4, length=12, cameras=CAMS,
+                                   image_size=32)  # fmt: skip
+    small = ["--set", "hidden_dim=32", "n_heads=2", "dim_feedforward=64", "chunk_size=8",
+             "n_keypoints=4"]  # fmt: skip
+    base = ["train", "--data", str(data), "--preset", "cpu-pixels", "--steps", "3",
+            "--no-progress", "--no-tensorboard"]  # fmt: skip
+    assert main([*base, "--out", str(tmp_path / "donor"), *small]) == 0
+    head = tmp_path / "head"
+    argv = [*base, "--out", str(head), "--seed", "1", "--encoder-from", str(tmp_path / "donor"),
+            *small, "freeze_encoder=true"]  # fmt: skip
+    assert main(argv) == 0
+    capsys.readouterr()
+    donor = ActionChunkPolicy.load(tmp_path / "donor")
+    got = ActionChunkPolicy.load(head)
+    assert got.config.freeze_encoder
+    assert all(torch.equal(v, got.model.state_dict()[k]) for k, v in _encoder(donor).items())
+
+    line = _one_line(capsys, [*base, "--out", str(tmp_path / "x"), "--encoder-from",
+                              str(tmp_path / "nowhere"), *small])  # fmt: skip
+    assert "--encoder-from" in line and "nowhere" in line
+    line = _one_line(capsys, [*base, "--out", str(tmp_path / "y"), "--encoder-from", str(data),
+                              *small])  # fmt: skip
+    assert "no saved policy there" in line
+    line = _one_line(capsys, [*base, "--out", str(tmp_path / "z"), "--encoder-from",
+                              str(tmp_path / "donor"), *small[:-1], "n_keypoints=6"])  # fmt: skip
+    assert "its n_keypoints is 4, this policy's 6" in line
+    line = _one_line(capsys, [*argv[:-1], "--resume"])
+    assert "--encoder-from starts a new run" in line

@@ -2,6 +2,8 @@
 
     oneact-gym train --data data/push --out models/push --steps 3000 --preset cpu
     oneact-gym train --data data/push --out models/push --steps 3000 --resume   # after a kill
+    oneact-gym train --data data/push_pixels --out models/head --preset cpu-pixels \
+        --encoder-from models/push_pixels --set freeze_encoder=true   # a frozen, cached encoder
 
 ``--out`` receives ``checkpoints/last.pt`` (resumable), ``best/`` (the best-validation policy,
 what ``ActionChunkPolicy.load(out)`` loads), ``final/`` (the last weights) and ``runs/`` (the
@@ -85,6 +87,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="other ACTConfig fields, values as JSON (e.g. --set hidden_dim=256 dropout=0.0 "
         "pretrained_backbone=false)",
+    )
+    parser.add_argument(
+        "--encoder-from",
+        default=None,
+        metavar="POLICY",
+        help="start the camera encoder from this trained policy folder (the rest starts fresh); "
+        "with --set freeze_encoder=true it stays fixed and its keypoints are cached",
     )
     parser.add_argument(
         "--seed",
@@ -237,6 +246,8 @@ def _build_policy(args: argparse.Namespace, out: Path, data: Path) -> tuple[Any,
             raise UserError(
                 f"--resume: no checkpoint {ckpt}; drop --resume to start a new run in {out}"
             )
+        if args.encoder_from is not None:
+            raise UserError("--encoder-from starts a new run: the checkpoint holds the encoder")
         return _resume(args, out, data)
     if have_checkpoint:
         raise UserError(
@@ -247,8 +258,23 @@ def _build_policy(args: argparse.Namespace, out: Path, data: Path) -> tuple[Any,
     policy = ActionChunkPolicy.from_dataset(
         data, preset=preset, cameras=args.cameras, device=args.device, seed=seed, **overrides
     )
+    if args.encoder_from is not None:
+        _copy_encoder(policy, args.encoder_from)
     steps = args.steps if args.steps is not None else _default_steps(data, preset)
     return policy, steps, seed
+
+
+def _copy_encoder(policy: Any, source: str) -> None:
+    """``--encoder-from``: the camera encoder of the policy folder ``source``, or one line."""
+    from oneact_gym.policies.feature_cache import copy_encoder
+
+    folder = check_input_dir(source, "--encoder-from", "policy folder")
+    if not (folder / "policy.json").is_file() and not (folder / "best" / "policy.json").is_file():
+        raise UserError(f"--encoder-from {folder}: no saved policy there (no policy.json)")
+    try:
+        copy_encoder(policy, folder)
+    except ValueError as exc:
+        raise UserError(f"--encoder-from {folder}: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
