@@ -40,7 +40,7 @@ def build(ds, seed: int, source: Path, freeze: bool, cache_shifts: int = 0):
     frozen = {"freeze_encoder": True, "feature_cache_shifts": cache_shifts} if freeze else {}
     policy = ActionChunkPolicy.from_dataset(ds, preset="cpu-pixels", device="cpu", seed=seed,
                                             **frozen)  # fmt: skip
-    copy_encoder(policy, source)
+    copy_encoder(policy, ActionChunkPolicy.load(source, device="cpu"))
     return policy
 
 

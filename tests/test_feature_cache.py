@@ -8,6 +8,7 @@ import pytest
 import torch
 from act_helpers import CAMS, _one_torch_thread, camera_obs, pixel_dataset, pixel_policy  # noqa: F401
 
+from oneact_gym.policies import ActionChunkPolicy
 from oneact_gym.policies.config import make_config
 from oneact_gym.policies.feature_cache import (
     ENCODER_PREFIXES,
@@ -145,7 +146,7 @@ def test_copy_encoder_takes_the_encoder_only(pixel_ds, tmp_path):
     for t in p.model.parameters():  # make every tensor differ from the donor's
         t.data.add_(torch.randn_like(t) * 0.1)
     rest = _split(p)[1]
-    n = copy_encoder(p, tmp_path / "donor")
+    n = copy_encoder(p, ActionChunkPolicy.load(tmp_path / "donor"))
     assert n == len(_encoder(donor)) > 0
     assert all(torch.equal(v, p.model.state_dict()[k]) for k, v in _encoder(donor).items())
     assert all(torch.equal(v, p.model.state_dict()[k]) for k, v in rest.items())
@@ -170,7 +171,6 @@ def test_train_encoder_from_on_the_command_line(tmp_path, capsys):
     """``oneact-gym train --encoder-from DONOR --set freeze_encoder=true``: the donor's encoder,
     kept; a missing or unfitting donor and ``--resume`` with it are one line each."""
     from oneact_gym.cli import main
-    from oneact_gym.policies import ActionChunkPolicy
     from oneact_gym.policies.synthetic import write_synthetic_dataset
 
     data = write_synthetic_dataset(tmp_path / "d", n_episodes=4, length=12, cameras=CAMS,

@@ -266,13 +266,14 @@ def _build_policy(args: argparse.Namespace, out: Path, data: Path) -> tuple[Any,
 
 def _copy_encoder(policy: Any, source: str) -> None:
     """``--encoder-from``: the camera encoder of the policy folder ``source``, or one line."""
+    from oneact_gym.policies import ActionChunkPolicy
     from oneact_gym.policies.feature_cache import copy_encoder
 
     folder = check_input_dir(source, "--encoder-from", "policy folder")
     if not (folder / "policy.json").is_file() and not (folder / "best" / "policy.json").is_file():
         raise UserError(f"--encoder-from {folder}: no saved policy there (no policy.json)")
     try:
-        copy_encoder(policy, folder)
+        copy_encoder(policy, ActionChunkPolicy.load(folder, device=policy.device))
     except ValueError as exc:
         raise UserError(f"--encoder-from {folder}: {exc}") from None
 

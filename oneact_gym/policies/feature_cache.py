@@ -22,10 +22,8 @@ unshifted images it gives the cached version 0.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -44,10 +42,10 @@ _ENCODER_FIELDS = ("cameras", "image_size", "backbone", "shared_backbone", "n_ke
 _BUILD_BATCH = 256
 
 
-def copy_encoder(policy: Any, source: str | os.PathLike | Any) -> int:
-    """Copy the camera encoder of ``source`` (a saved policy folder, a training ``--out``
-    folder, or an :class:`~oneact_gym.policies.ActionChunkPolicy`) into ``policy``'s network,
-    in place; the rest of ``policy`` keeps its own weights.
+def copy_encoder(policy: Any, source: Any) -> int:
+    """Copy the camera encoder of the policy ``source`` (e.g. ``ActionChunkPolicy.load(
+    "runs/push_pixels/model")``) into ``policy``'s network, in place; the rest of ``policy``
+    keeps its own weights.
 
     Returns:
         the number of tensors copied.
@@ -56,10 +54,6 @@ def copy_encoder(policy: Any, source: str | os.PathLike | Any) -> int:
         ValueError: the two policies read other cameras or image sizes, or use another
             backbone, keypoint count or backbone sharing (the message names the field).
     """
-    if isinstance(source, (str, os.PathLike)):
-        from oneact_gym.policies.action_chunk_policy import ActionChunkPolicy
-
-        source = ActionChunkPolicy.load(Path(source), device=policy.device)
     for name in _ENCODER_FIELDS:
         mine, theirs = getattr(policy.config, name), getattr(source.config, name)
         if mine != theirs:
