@@ -307,3 +307,28 @@ def test_camera_run_without_weights_fails_before_augmenting(tmp_path, monkeypatc
     with pytest.raises(PretrainedWeightsError, match="pretrained_backbone=false"):
         run_pipeline(cfg)
     assert not out.exists()  # nothing augmented, no config.json describing it
+
+
+def test_a_stage_of_an_older_preset_is_trained_again(tmp_path, monkeypatch):
+    """``ensure_policy`` reuses a saved stage, or resumes its checkpoint, only when the saved
+    config is what the preset builds now: after a preset changes (the cpu-pixels backbone,
+    #24) an old model is not taken for the new preset's."""
+    from oneact_gym.experiments.stages import built_as, ensure_policy
+    from oneact_gym.policies import ChunkDataset, config
+    from oneact_gym.policies.synthetic import write_synthetic_dataset
+
+    ds = ChunkDataset.from_folder(write_synthetic_dataset(tmp_path / "d", n_episodes=3, length=8))
+    tiny = dict(hidden_dim=16, n_heads=2, dim_feedforward=32, n_encoder_layers=1,
+                n_vae_encoder_layers=1, chunk_size=4, latent_dim=4, batch_size=4)  # fmt: skip
+    kw = dict(preset="cpu", seed=0, device="cpu", progress_bar=False, dataset_key="k",
+              act_overrides=tiny, val_fraction=0.0)  # fmt: skip
+    model_dir = tmp_path / "m"
+    policy, info = ensure_policy(ds, model_dir, 3, **kw)
+    assert not info["skipped"] and built_as(policy.config, "cpu", tiny)
+    assert ensure_policy(ds, model_dir, 3, **kw)[1]["skipped"]  # unchanged preset: reused
+    monkeypatch.setitem(config.PRESETS, "cpu", {**config.PRESETS["cpu"], "kl_weight": 5.0})
+    assert not built_as(policy.config, "cpu", tiny)
+    again, info = ensure_policy(ds, model_dir, 4, **kw)  # its checkpoint is the old preset's
+    assert not info["skipped"] and again.config.kl_weight == 5.0
+    assert again.train_result.steps_this_call == 4  # trained from step 0, not resumed
+    assert ensure_policy(ds, model_dir, 4, **kw)[1]["skipped"]

@@ -220,6 +220,20 @@ def policy_stage_key(
     return key
 
 
+def built_as(config: Any, preset: str, overrides: Mapping[str, Any]) -> bool:
+    """Whether ``config`` (a saved policy's or checkpoint's) is what ``preset`` with
+    ``overrides`` builds today, on the same cameras and image size: a stage trained before a
+    preset changed (the ``cpu-pixels`` backbone, #24) is not taken for the new one."""
+    from oneact_gym.policies.config import make_config
+
+    try:
+        now = make_config(preset, cameras=config.cameras, image_size=config.image_size,
+                          **dict(overrides))  # fmt: skip
+    except ValueError:
+        return False
+    return now.to_dict() == config.to_dict()
+
+
 def ensure_policy(
     dataset: Any,
     model_dir: str | os.PathLike,
@@ -254,13 +268,11 @@ def ensure_policy(
     stage = read_json(model_dir / "stage.json")
     if stage == want and (model_dir / "policy.json").is_file():
         try:
-            return ActionChunkPolicy.load(model_dir, device=device), {
-                "skipped": True,
-                "wall_time_s": 0.0,
-                "steps": int(steps),
-            }
+            saved = ActionChunkPolicy.load(model_dir, device=device)
         except (FileNotFoundError, ValueError):
-            pass  # incomplete or corrupt: train again
+            saved = None  # incomplete or corrupt: train again
+        if saved is not None and built_as(saved.config, preset, overrides):
+            return saved, {"skipped": True, "wall_time_s": 0.0, "steps": int(steps)}
     t0 = time.perf_counter()
     train_dir = model_dir / "train"
     ckpt = train_dir / "checkpoints" / "last.pt"
@@ -270,10 +282,13 @@ def ensure_policy(
     same = isinstance(old, dict) and all(
         old.get(k) == want.get(k) for k in ("dataset", "preset", "seed", "act_overrides")
     )
-    resume = ckpt.is_file() and same
-    if resume:
+    policy = None
+    if ckpt.is_file() and same:
         policy = ActionChunkPolicy.from_checkpoint(train_dir, device=device)
-    else:
+        if not built_as(policy.config, preset, overrides):
+            policy = None  # the preset has changed since that run: it would train the old one
+    resume = policy is not None
+    if policy is None:
         policy = ActionChunkPolicy.from_dataset(
             dataset, preset=preset, seed=seed, device=device, **overrides
         )
