@@ -7,7 +7,8 @@
 Cases: ``state-cpu`` (state + scene input, ``cpu`` preset), ``pixel-paper`` (2 cameras at
 96 px + state, ``paper`` preset, randomly initialised ResNet18s: the speed does not depend on the
 weights), ``pixel-cpu-resnet18`` (the ``cpu`` transformer on two full ResNet18 trunks at 64 px)
-and ``cpu-pixels`` (the CPU camera preset at 64 px; ``-frozen``: with its camera encoder frozen
+and ``cpu-pixels`` (the CPU camera preset at 64 px; ``-resnet18-layer1``: on ResNet18 cut
+after its first stage; ``-frozen``: with its camera encoder frozen
 and the keypoints cached, ``-frozen-nocache``: frozen, run on every batch). ``--set KEY=JSON``
 and ``--image-size`` change the camera cases' config (the candidate sweep of docs/act.md). Data
 are synthetic episodes held in memory (:mod:`oneact_gym.policies.synthetic`), so the figures
@@ -42,6 +43,11 @@ CASES = {
         preset="cpu-pixels", cameras=_CAMS, image_size=64, n_episodes=40, train_steps=20,
         predict_calls=100,
     ),
+    # issue #24: the same transformer on ResNet18 cut after layer1 (keypoints, random init)
+    "cpu-pixels-resnet18-layer1": dict(
+        preset="cpu-pixels", cameras=_CAMS, image_size=64, n_episodes=40, train_steps=10,
+        predict_calls=100, act={"backbone": "resnet18-layer1"},
+    ),
     # issue #24: the same with a frozen encoder, its keypoints cached (8 versions a frame) or
     # computed on every batch
     "cpu-pixels-frozen": dict(
@@ -54,7 +60,8 @@ CASES = {
     ),
 }  # fmt: skip
 TARGET_MS = {"state-cpu": 5.0, "pixel-paper": 40.0, "pixel-cpu-resnet18": 40.0, "cpu-pixels": 10.0,
-             "cpu-pixels-frozen": 10.0, "cpu-pixels-frozen-nocache": 10.0}  # fmt: skip
+             "cpu-pixels-frozen": 10.0, "cpu-pixels-frozen-nocache": 10.0,
+             "cpu-pixels-resnet18-layer1": 10.0}  # fmt: skip
 
 
 def _cpu_name() -> str:
