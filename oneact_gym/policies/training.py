@@ -21,6 +21,7 @@ checkpoint.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import numbers
@@ -29,7 +30,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -319,6 +320,18 @@ def _start_state(
     return state
 
 
+@contextlib.contextmanager
+def _stage_bar(settings: TrainSettings, total: int, desc: str, unit: str) -> Iterator[Any]:
+    """The progress bar of a stage before the first step (``None`` without bars), closed
+    when the stage ends, also by an exception."""
+    bar = progress(total=total, desc=desc, unit=unit) if settings.progress_bar else None
+    try:
+        yield bar
+    finally:
+        if bar is not None:
+            bar.close()
+
+
 def _feature_cache(
     policy: TrainablePolicy, ds: ChunkDataset, seed: int, settings: TrainSettings
 ) -> KeypointCache | None:
@@ -329,18 +342,12 @@ def _feature_cache(
     if not (cfg.freeze_encoder and cfg.feature_cache_shifts and policy.model.keypoints is not None):
         return None
     n = int(ds.images.shape[0]) if ds.images is not None else 0
-    bar = progress(total=n, desc="cache frozen keypoints", unit="frame") \
-        if settings.progress_bar else None  # fmt: skip
-    on_batch = None if bar is None else (lambda k: bar.update(k - bar.n))
     t0 = time.perf_counter()
-    try:
+    with _stage_bar(settings, n, "cache frozen keypoints", "frame") as bar:
         cache = build_keypoint_cache(
             policy.model, ds, _camera_index(policy, ds), cfg.feature_cache_shifts, seed,
-            device=policy.device, on_batch=on_batch,
+            device=policy.device, on_batch=None if bar is None else lambda k: bar.update(k - bar.n),
         )  # fmt: skip
-    finally:
-        if bar is not None:
-            bar.close()
     if settings.is_verbose:
         print(
             f"cached the frozen encoder's keypoints: {n} frames x {cache.versions} versions "
@@ -362,24 +369,19 @@ def _pretrain(
     summary line."""
     cfg = policy.config
     torch.manual_seed(seed)  # the random shifts
-    bar = progress(total=cfg.pretrain_steps, desc="pretrain camera keypoints", unit="step") \
-        if settings.progress_bar else None  # fmt: skip
+    with _stage_bar(settings, cfg.pretrain_steps, "pretrain camera keypoints", "step") as bar:
 
-    def on_step(step: int, loss: float) -> None:
-        if bar is not None:
-            bar.update(1)
-            if step % 50 == 0:
-                bar.set_postfix(recon=f"{loss:.4f}")
+        def on_step(step: int, loss: float) -> None:
+            if bar is not None:
+                bar.update(1)
+                if step % 50 == 0:
+                    bar.set_postfix(recon=f"{loss:.4f}")
 
-    try:
         result = pretrain_keypoints(
             policy.model, ds, train_ids, cfg.pretrain_steps, batch_size=cfg.batch_size,
             lr=cfg.lr, generator=torch.Generator().manual_seed(seed),
             camera_index=_camera_index(policy, ds), device=policy.device, on_step=on_step,
         )  # fmt: skip
-    finally:
-        if bar is not None:
-            bar.close()
     if settings.is_verbose:
         print(
             f"pretrained the camera keypoints: {result.steps} steps of a spatial autoencoder on "
