@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import sys
 import time
@@ -31,15 +32,16 @@ import oneact_gym  # noqa: F401  (registers the envs; before torch)
 MODES = ("none", "adaptive+reset")
 
 
-def build(ds, seed: int, source: Path, freeze: bool, cache_shifts: int = 0):
+def build(ds, seed: int, source: Path, freeze: bool, cache_shifts: int = 0, overrides=None):
     """The seed's fresh policy with ``source``'s encoder weights (frozen with ``freeze``; then
-    ``cache_shifts`` keypoint versions per frame are cached, 0: the encoder runs each batch)."""
+    ``cache_shifts`` keypoint versions per frame are cached, 0: the encoder runs each batch);
+    ``overrides``: ACTConfig fields changed from ``cpu-pixels`` (e.g. the donor's backbone)."""
     from oneact_gym.policies import ActionChunkPolicy
     from oneact_gym.policies.feature_cache import copy_encoder
 
     frozen = {"freeze_encoder": True, "feature_cache_shifts": cache_shifts} if freeze else {}
     policy = ActionChunkPolicy.from_dataset(ds, preset="cpu-pixels", device="cpu", seed=seed,
-                                            **frozen)  # fmt: skip
+                                            **{**(overrides or {}), **frozen})  # fmt: skip
     copy_encoder(policy, ActionChunkPolicy.load(source, device="cpu"))
     return policy
 
@@ -57,11 +59,21 @@ def main(argv: list[str] | None = None) -> int:
                              "the encoder runs on every batch, as in the first swap runs)")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=JSON",
+                        help="ACTConfig fields changed from cpu-pixels (e.g. the donor's "
+                             "backbone='\"resnet18-layer1\"')")
     args = parser.parse_args(argv)
     if not (args.encoder_from / "policy.json").is_file():
         parser.error(f"--encoder-from {args.encoder_from}: no policy folder (no policy.json)")
     if args.steps < 1 or args.episodes < 1:
         parser.error("--steps and --episodes must be >= 1")
+    try:
+        bad = [kv for kv in args.set if "=" not in kv]
+        if bad:
+            raise ValueError(f"{bad[0]!r} is not KEY=JSON")
+        overrides = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.set)}
+    except ValueError as exc:
+        parser.error(f"--set: {exc}")
     if args.cache_shifts and not args.freeze:
         parser.error("--cache-shifts caches a frozen encoder's keypoints: add --freeze")
     from oneact_gym.evaluation import evaluate_success
@@ -81,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
             policy = ActionChunkPolicy.load(model_dir, device="cpu")
         else:
             train_dir = args.out / "train"
-            policy = build(ds, args.seed, args.encoder_from, args.freeze, args.cache_shifts)
+            policy = build(ds, args.seed, args.encoder_from, args.freeze, args.cache_shifts,
+                           overrides)  # fmt: skip
             t0 = time.perf_counter()
             # the settings of steps_curve.py's runs (ensure_policy): the last weights are kept
             policy.learn(ds, args.steps, progress_bar=False, tensorboard_log=None,
