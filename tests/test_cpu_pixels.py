@@ -49,7 +49,8 @@ def test_preset_is_registered_with_steps_and_image_size():
     cfg = make_config("cpu-pixels", cameras=CAMS)
     assert "cpu-pixels" in PRESETS and PRESET_DEFAULT_STEPS["cpu-pixels"] > 0
     assert cfg.image_size == (PRESET_IMAGE_SIZE["cpu-pixels"],) * 2 == (64, 64)
-    assert (cfg.backbone, cfg.image_tokens, cfg.pretrained_backbone) == ("conv", "camera", False)
+    assert (cfg.backbone, cfg.image_tokens, cfg.pretrained_backbone) == \
+        ("resnet18-layer1", "camera", False)
     assert cfg.random_shift > 0 and not cfg.use_scene
     assert make_config("paper", cameras=CAMS).image_size == (96, 96)
     assert make_config("paper", cameras=CAMS).backbone == "resnet18"
@@ -168,7 +169,7 @@ def test_random_shift_matches_the_gather_reference_on_bytes_and_floats(channels_
 def test_shift_only_in_training_and_learn_save_load_round_trip(pixel_ds, tmp_path):
     kw = {**TINY, "n_keypoints": 4, "random_shift": 2, "lr_backbone": 1e-3}
     p = ActionChunkPolicy.from_dataset(pixel_ds, preset="cpu-pixels", device="cpu", seed=1, **kw)
-    assert p.config.image_size == (32, 32) and p.config.backbone == "conv"
+    assert p.config.image_size == (32, 32) and p.config.backbone == "resnet18-layer1"
     before = p.predict_chunk(_obs(pixel_ds, [0, 1]))
     torch.manual_seed(0)
     again = p.predict_chunk(_obs(pixel_ds, [0, 1]))
@@ -210,7 +211,7 @@ def test_default_preset_follows_cuda(monkeypatch):
     cfg = RunConfig(obs="pixels")
     assert (cfg.preset, cfg.image_size, cfg.steps) == ("cpu-pixels", 64, 6000)
     assert "no CUDA" in cfg.preset_reason
-    assert cfg.model_config().backbone == "conv"
+    assert cfg.model_config().backbone == "resnet18-layer1"
     named = RunConfig(obs="pixels", preset="paper")
     assert (named.preset, named.image_size, named.preset_reason) == ("paper", 96, "named")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)

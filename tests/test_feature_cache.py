@@ -153,8 +153,8 @@ def test_copy_encoder_takes_the_encoder_only(pixel_ds, tmp_path):
 
     with pytest.raises(ValueError, match="its n_keypoints is 4, this policy's 6"):
         copy_encoder(pixel_policy(pixel_ds, n_keypoints=6), donor)
-    with pytest.raises(ValueError, match="its backbone is 'conv', this policy's 'resnet18-layer1'"):
-        copy_encoder(pixel_policy(pixel_ds, backbone="resnet18-layer1"), donor)
+    with pytest.raises(ValueError, match="its backbone is 'resnet18-layer1', this policy's 'conv'"):
+        copy_encoder(pixel_policy(pixel_ds, backbone="conv"), donor)
 
 
 def _one_line(capsys, argv) -> str:

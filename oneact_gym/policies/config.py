@@ -12,7 +12,8 @@ Presets (see ``docs/act.md`` for the measurements behind ``"cpu"``):
 * ``"cpu"``: small enough that state-input training on 100 push demos reaches its goal in a few
   minutes on a 2-core CPU.
 * ``"cpu-pixels"``: camera input on a CPU: the ``cpu`` transformer over one token per camera
-  (spatial-softmax keypoints of a 3-layer conv net), 64 px images, random-shift augmentation.
+  (spatial-softmax keypoints of ResNet18 cut after its first stage, random init), 64 px images,
+  random-shift augmentation.
   ``run`` and ``bench`` pick it for camera input without CUDA (:func:`default_preset`).
 """
 
@@ -453,16 +454,18 @@ PRESETS: dict[str, dict[str, Any]] = {
     ),
 }
 # camera input on a CPU: the "cpu" transformer over one token per camera, made of 32
-# spatial-softmax keypoints of a 3-layer conv net at 64 px, random shifts in training.
-# docs/act.md has the measurements that chose it (a ResNet18 trunk, even cut after its first
-# stage, or one token per keypoint cost 2-10x the step time)
+# spatial-softmax keypoints of ResNet18 cut after layer1 (random init) at 64 px, random shifts
+# in training. Issue #24 (docs/results.md, "ResNet18 cut after layer1"): on 100 push demos it
+# reached 86 / 92 % plain chunking on two training seeds at 3000 steps, where the 3-layer conv
+# net (backbone="conv", the preset before) spread over 14-60 % at 3000 steps on four seeds and
+# reached 92 / 58 % at 6000. Its step costs more (docs/act.md, "Camera input on a CPU").
 PRESETS["cpu-pixels"] = dict(
     PRESETS["cpu"],
     batch_size=64,
     # 3e-4 for both: at 1000 steps val/l1 0.22 vs 0.32 with the cpu preset's 1e-4 (docs/results.md)
     lr=3e-4,
     lr_backbone=3e-4,
-    backbone="conv",
+    backbone="resnet18-layer1",
     image_tokens="camera",
     n_keypoints=32,
     random_shift=4,
@@ -472,7 +475,8 @@ PRESETS["cpu-pixels"] = dict(
 #: published 2000 epochs of 100 episodes at batch 8 (one ACT epoch samples each episode once);
 #: ``cpu``: 100 augmented push demos at 98-100 % plain-chunking success, every mode >= 96 %, on
 #: both training seeds (#29; docs/results.md).
-#: ``cpu-pixels``: 100 push demos reach 92 % plain chunking at 6000 steps, 54 % at 3000 (#13).
+#: ``cpu-pixels``: 100 push demos reach 94 / 98 % plain chunking on two training seeds at 6000
+#: steps, 86 / 92 % at 3000 (#24; ~41 min of training on the idle 2-core VM at 410 ms/step).
 PRESET_DEFAULT_STEPS: dict[str, int] = {"paper": 25000, "cpu": 750, "cpu-pixels": 6000}
 
 #: camera image side [px] ``run`` and ``bench`` use with a preset when none is given (others: 96)

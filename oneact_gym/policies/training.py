@@ -121,8 +121,8 @@ class TrainSettings:
             (:func:`~oneact_gym.policies.devices.requested_threads`), else for the
             state-input variant on CPU
             :func:`~oneact_gym.policies.devices.default_train_threads` (2 where the process
-            may use two cores), 1 for the ``conv`` camera net on CPU, and torch's setting for
-            the ResNet camera models and GPUs.
+            may use two cores), also for the ResNet camera models on CPU, 1 for the ``conv``
+            camera net on CPU, and torch's setting on GPUs.
     """
 
     eval_every: int = 1000
@@ -176,9 +176,13 @@ class TrainSettings:
                 return None
             if not cfg.cameras:
                 return default_train_threads()
-            # the shallow camera net (cpu-pixels): 236 vs 719 ms/step on 1 vs 2 threads with
-            # other jobs running (docs/act.md), measured before OMP_WAIT_POLICY=PASSIVE
-            return 1 if getattr(cfg, "backbone", None) == "conv" else None
+            # the shallow conv net: 236 vs 719 ms/step on 1 vs 2 threads with other jobs
+            # running (docs/act.md), measured before OMP_WAIT_POLICY=PASSIVE. The ResNet trunks
+            # (cpu-pixels since #24: 680 vs 410 ms/step on the idle VM) take two, as state
+            # input does, capped there: the count is part of what makes the weights
+            if getattr(cfg, "backbone", None) == "conv":
+                return 1
+            return default_train_threads()
         return None if self.torch_threads is None else int(self.torch_threads)
 
 
