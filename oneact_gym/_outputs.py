@@ -369,11 +369,23 @@ def snapshot_folder(
             names = sorted(src.iterdir())  # the names first, then each file's bytes
         except FileNotFoundError:  # the folder itself is being swapped: next try
             names = []
+        vanished = False  # a listed file gone before it was read: the folder was swapped
         for f in names:
-            if f.is_file() and not f.name.startswith("."):
-                with contextlib.suppress(FileNotFoundError):  # replaced meanwhile: next try
-                    (dest / f.name).write_bytes(f.read_bytes())
-        if names and complete(dest):
+            if f.name.startswith("."):
+                continue
+            try:
+                data = f.read_bytes()
+            except IsADirectoryError:
+                continue  # not one of the files the loader reads
+            except FileNotFoundError:
+                vanished = True
+                continue
+            (dest / f.name).write_bytes(data)
+        try:  # a listing taken while the old folder was being removed misses names
+            same = [f.name for f in names] == sorted(f.name for f in src.iterdir())
+        except FileNotFoundError:
+            same = False
+        if names and same and not vanished and complete(dest):
             return dest
         time.sleep(wait_s * min(attempt + 1, 10))
     raise OutputInUseError(

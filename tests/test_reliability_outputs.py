@@ -530,3 +530,31 @@ def test_snapshot_retries_until_the_copies_belong_together(tmp_path):
     assert snapshot_folder(src, dest, complete) == dest and seen == ["1", "2"]
     with pytest.raises(OutputInUseError, match="never matched"):
         snapshot_folder(src, dest, lambda d: False, tries=3, wait_s=0.0)
+
+
+def test_snapshot_retries_a_listing_that_missed_files(tmp_path, monkeypatch):
+    """A listing taken while a writer's swap removes the old folder can miss names, and the
+    files it lists then all match (a ``complete`` check that cannot see a file that was never
+    copied): the copy is retried until a second listing agrees. Before, the copy without
+    ``policy.json`` was returned, and the loader failed on it ("no policy.json here")."""
+    from pathlib import Path
+
+    src, dest = tmp_path / "src", tmp_path / "dest"
+    src.mkdir()
+    dest.mkdir()
+    for name in ("policy.json", "weights.pt"):
+        (src / name).write_text(name)
+    real = Path.iterdir
+    calls = []
+
+    def racing(self):
+        listed = list(real(self))
+        if self == src:
+            calls.append(1)
+            if len(calls) == 1:  # the first listing: policy.json already removed
+                return iter([p for p in listed if p.name != "policy.json"])
+        return iter(listed)
+
+    monkeypatch.setattr(Path, "iterdir", racing)
+    assert snapshot_folder(src, dest, lambda d: True, wait_s=0.0) == dest
+    assert (dest / "policy.json").read_text() == "policy.json" and len(calls) >= 3
