@@ -427,18 +427,20 @@ class ACTModel(nn.Module):
             return self.input_proj(points.flatten(1))[:, None]  # (N, 1, d)
         return self.input_proj(points)  # (N, K, d)
 
+    def keypoints_of(self, cam: int, x: Tensor) -> Tensor:
+        """Camera ``cam``'s backbone (the shared one, if shared) and spatial-softmax head on
+        prepared images (N, 3, h, w) (:meth:`_prep_image`) -> keypoints (N, K, 2)."""
+        if self.keypoints is None:
+            raise ValueError("keypoints need image_tokens 'keypoints' or 'camera'")
+        b = 0 if len(self.backbones) == 1 else cam
+        return self.keypoints[b](self.backbones[b](x))
+
     def camera_points(self, images: Tensor, augment: bool = False) -> Tensor:
         """The encoder alone: (B, n_cams, h, w, 3) uint8 images -> their spatial-softmax
         keypoints (B, n_cams, K, 2), (x, y) in [-1, 1]; ``augment``: shift the images first
         (``config.random_shift``, torch's global generator). Keypoint tokens only."""
-        if self.keypoints is None:
-            raise ValueError("camera_points needs image_tokens 'keypoints' or 'camera'")
-        out = []
-        for i in range(images.shape[1]):
-            b = 0 if len(self.backbones) == 1 else i
-            x = self._prep_image(images[:, i], augment=augment)
-            out.append(self.keypoints[b](self.backbones[b](x)))
-        return torch.stack(out, dim=1)
+        return torch.stack([self.keypoints_of(i, self._prep_image(images[:, i], augment=augment))
+                            for i in range(images.shape[1])], dim=1)  # fmt: skip
 
     def _image_tokens(self, images: Tensor) -> Tensor:
         """(B, n_cams, h, w, 3) uint8 or (B, n_cams, 3, h, w) float in [0, 1] -> (B, n, d)."""

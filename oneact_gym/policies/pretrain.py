@@ -123,9 +123,7 @@ class SpatialAutoencoder(nn.Module):
 
     def encoder_parameters(self) -> list[nn.Parameter]:
         """The parameters pretraining changes in the policy: backbones and keypoint heads."""
-        model = self.model
-        assert model.keypoints is not None
-        return [*model.backbones.parameters(), *model.keypoints.parameters()]
+        return [p for m in self.model.encoder_modules() for p in m.parameters()]
 
     def forward(self, images: Tensor) -> Tensor:
         """(B, n_cams, h, w, 3) uint8 -> scalar reconstruction loss."""
@@ -137,10 +135,9 @@ class SpatialAutoencoder(nn.Module):
             raise ValueError(f"expected {len(self.decoders)} cameras, got {images.shape[1]}")
         losses = []
         for cam, decoder in enumerate(self.decoders):
-            j = 0 if len(model.backbones) == 1 else cam
             shifted = random_shift(images[:, cam].permute(0, 3, 1, 2), model.config.random_shift)
             x = model._prep_image(shifted.permute(0, 2, 3, 1), augment=False)
-            points = model.keypoints[j](model.backbones[j](x))  # (B, K, 2)
+            points = model.keypoints_of(cam, x)  # (B, K, 2)
             target = F.interpolate(shifted.float().div(255.0), size=(self.side, self.side),
                                    mode="area")  # fmt: skip
             drawn = self.backgrounds[cam] + (

@@ -14,7 +14,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import torch
@@ -24,6 +24,9 @@ from oneact_gym.policies.act import ACTModel
 from oneact_gym.policies.checkpoint import checkpoint_path
 from oneact_gym.policies.config import ACTConfig
 from oneact_gym.policies.dataset import ChunkBatch, ChunkDataset
+
+if TYPE_CHECKING:
+    from oneact_gym.policies.feature_cache import KeypointCache
 
 __all__ = ["TrainResult", "TrainState", "TrainablePolicy"]
 
@@ -129,7 +132,7 @@ class TrainState:
     logged: dict[str, float] | None = None
     stop_signal: str | None = None
     stopped_early: bool = False
-    feature_cache: Any = None  # a frozen encoder's KeypointCache (feature_cache.py), or None
+    feature_cache: KeypointCache | None = None  # a frozen encoder's keypoints, or None
 
     def at(self, every: int) -> bool:
         """Whether this step is a multiple of ``every`` or the last one."""

@@ -244,11 +244,12 @@ def _lr_lambda(schedule: str, warmup: int, total: int) -> Callable[[int], float]
 
 def _make_optimizer(policy: TrainablePolicy) -> torch.optim.Optimizer:
     cfg = policy.config
-    backbone = policy.model.backbone_parameters()
-    bb_ids = {id(p) for p in backbone}
+    bb_ids = {id(p) for p in policy.model.backbone_parameters()}
+    # a frozen encoder (requires_grad off, ACTModel.freeze_encoder) gets no optimiser state
+    backbone = [p for p in policy.model.backbone_parameters() if p.requires_grad]
     rest = [p for p in policy.model.parameters() if id(p) not in bb_ids and p.requires_grad]
     groups: list[dict[str, Any]] = [{"params": rest, "lr": cfg.lr}]
-    if backbone and not cfg.freeze_encoder:  # a frozen encoder gets no optimiser state
+    if backbone:
         if cfg.lr_backbone > 0:
             groups.append({"params": backbone, "lr": cfg.lr_backbone})
         else:
