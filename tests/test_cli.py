@@ -529,6 +529,36 @@ def test_sigterm_unwinds_like_ctrl_c(capsys):
     assert signal.getsignal(signal.SIGTERM) is previous  # the handler is the command's only
 
 
+@pytest.mark.parametrize("command_seconds", [0.0, 10.0])
+def test_sigterm_swallowed_by_a_finaliser_is_delivered_again(capsys, command_seconds):
+    """The signal's exception can be raised inside a ``__del__`` or a weakref callback run by
+    the garbage collector, where Python drops it; the command must still stop (CI once saw
+    `augment` finish with exit 0 after a SIGTERM that landed in a WeakValueDictionary): at its
+    next lines when it goes on, at its end when it returns first."""
+    import signal
+    import time
+
+    class Finaliser:
+        def __del__(self) -> None:
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(100_000):  # the handler runs here, inside the finaliser
+                pass
+
+    finished = []
+
+    def run(_):
+        Finaliser()  # collected at once
+        deadline = time.monotonic() + command_seconds
+        while time.monotonic() < deadline:  # the signal, delivered again, stops this loop
+            pass
+        finished.append(True)
+        return 0
+
+    assert invoke("oneact-gym x", run, argparse.Namespace()) == 128 + signal.SIGTERM
+    assert "terminated" in capsys.readouterr().err
+    assert bool(finished) == (command_seconds == 0.0)
+
+
 def test_sigterm_during_augment_leaves_a_dataset_that_resumes(tmp_path):
     import signal
     import time

@@ -17,8 +17,8 @@ traceback.
 
 from __future__ import annotations
 
+import _thread
 import argparse
-import contextlib
 import errno
 import importlib
 import linecache
@@ -26,7 +26,8 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
+import time
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple, NoReturn
 
 from oneact_gym._version import __version__
@@ -269,24 +270,64 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, raised where the program was, so that cleanup runs as it does for Ctrl-C."""
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
+class _SigtermAsInterrupt:
     """While active (main thread only), SIGTERM -- what a scheduler, ``kill`` or a container
     stop sends -- unwinds the command like Ctrl-C: worker processes are stopped, partial
     temporary files removed, and only complete files stay. Training installs its own handler
-    on top, which first writes a checkpoint."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
+    on top, which first writes a checkpoint.
 
-    def handler(signum: int, frame: Any) -> None:
+    The signal's exception can land in a finaliser or a weakref callback run by the garbage
+    collector, where Python prints and drops it. Such a drop is caught by ``sys.unraisablehook``
+    and the signal delivered again from another thread, so that the main thread raises it at
+    its next line; a command that returns before that still ends as terminated.
+    """
+
+    def __init__(self) -> None:
+        self._active = False
+        self.dropped = False  # a _Terminated was dropped and not raised again yet
+        self._previous: Any = None
+        self._previous_hook: Callable[[Any], Any] = sys.unraisablehook
+
+    def __enter__(self) -> _SigtermAsInterrupt:
+        if threading.current_thread() is threading.main_thread():
+            self._previous_hook = sys.unraisablehook
+            sys.unraisablehook = self._unraisable
+            self._previous = signal.signal(signal.SIGTERM, self._handler)
+            self._active = True
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        if not self._active:
+            return
+        self._active = False
+        signal.signal(signal.SIGTERM, self._previous)
+        sys.unraisablehook = self._previous_hook
+        if exc_type is None and self.dropped:
+            raise _Terminated()
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if frame is not None and frame.f_code is self._unraisable.__code__:
+            self._deliver_again()  # raised inside the hook, it would be dropped as well
+            return
+        self.dropped = False
         raise _Terminated()
 
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    def _unraisable(self, info: Any) -> None:
+        if isinstance(info.exc_value, _Terminated):
+            self.dropped = True
+            self._deliver_again()
+        else:
+            self._previous_hook(info)
+
+    def _deliver_again(self, delay: float = 0.01) -> None:
+        """From another thread, after ``delay`` seconds (s): by then the collector is done."""
+
+        def interrupt() -> None:
+            time.sleep(delay)
+            if self._active:
+                _thread.interrupt_main(signal.SIGTERM)
+
+        _thread.start_new_thread(interrupt, ())
 
 
 def invoke(
@@ -304,7 +345,7 @@ def invoke(
     bug, see :func:`is_user_error`) the exception propagates with its traceback.
     """
     try:
-        with _sigterm_as_interrupt():
+        with _SigtermAsInterrupt():
             return int(run(args) or 0)
     except (KeyboardInterrupt, SystemExit) as exc:
         # SystemExit(143) is training's answer to SIGTERM, after its checkpoint
