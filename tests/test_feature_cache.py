@@ -153,8 +153,10 @@ def test_copy_encoder_takes_the_encoder_only(pixel_ds, tmp_path):
 
     with pytest.raises(ValueError, match="its n_keypoints is 4, this policy's 6"):
         copy_encoder(pixel_policy(pixel_ds, n_keypoints=6), donor)
-    with pytest.raises(ValueError, match="its backbone is 'resnet18-layer1', this policy's 'conv'"):
+    mismatch = "its backbone is 'resnet18-layer1', this policy's 'conv'"
+    with pytest.raises(ValueError, match=mismatch) as e:
         copy_encoder(pixel_policy(pixel_ds, backbone="conv"), donor)
+    assert """--set backbone='"resnet18-layer1"'""" in str(e.value)  # how to build one that fits
 
 
 def _one_line(capsys, argv) -> str:

@@ -22,6 +22,7 @@ unshifted images it gives the cached version 0.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -59,7 +60,8 @@ def copy_encoder(policy: Any, source: Any) -> int:
         if mine != theirs:
             raise ValueError(
                 f"the source's camera encoder does not fit: its {name} is {theirs!r}, this "
-                f"policy's {mine!r}"
+                f"policy's {mine!r}; build this policy with the source's {name} (on the "
+                f"command line: --set {name}='{json.dumps(theirs)}')"
             )
     weights = {k: v for k, v in source.model.state_dict().items() if k.startswith(ENCODER_PREFIXES)}
     if not weights:
