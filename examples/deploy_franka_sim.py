@@ -10,7 +10,8 @@ simulated backend, with temporal ensembling, and report its success rate.
 ``--obs pixels`` is what a robot runs: the policy reads the two cameras (``wrist``, ``iso``, laid
 out as in training: the simulated backend renders them as the sim tasks do) and the joints'
 state, not the scene vector. A policy trained with ``oneact-gym run --obs pixels`` deploys the
-same way (``--policy runs/push_pixels/model --obs pixels``).
+same way (``--policy runs/push_pixels/model``): a saved policy sets the env's input and image
+side (``--obs`` and ``--image-size`` override them).
 
 ``--policy`` takes a saved policy folder (``oneact-gym run`` writes ``OUT/model``), a training
 output folder (``oneact-gym train --out OUT`` writes ``OUT/best``, which is loaded) or an
@@ -37,6 +38,7 @@ import numpy as np
 
 import oneact_gym
 from oneact_gym.envs import FrankaEnv
+from oneact_gym.policies.config import PRESET_IMAGE_SIZE
 from oneact_gym.tasks import ENV_IDS, task_names
 
 
@@ -122,7 +124,7 @@ def train_quick_policy(
     out: Path,
     progress: bool = True,
     obs: str = "state",
-    image_size: int = 96,
+    image_size: int = PRESET_IMAGE_SIZE["cpu-pixels"],
     **overrides: Any,
 ):
     """Augment ``demos`` sim demos and train a small ACT on them: state input, or with
@@ -143,6 +145,16 @@ def train_quick_policy(
     return policy.save(out / "policy")
 
 
+def load_saved(path: str) -> tuple[Any, str, int | None]:
+    """``(policy, obs_mode, image_side)`` of a saved policy folder or ``.onnx`` file: what the
+    env must give it (``"pixels"`` and the image side [px] for a camera policy; ``"both"`` for
+    one that also reads the scene vector, which only a sim has)."""
+    from oneact_gym.policies.factory import load_chunk_policy
+
+    policy, kw, _, _ = load_chunk_policy(path, device="cpu")
+    return policy, kw["obs_mode"], kw.get("image_size")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default="push", choices=task_names())
@@ -157,11 +169,24 @@ def main() -> None:
     p.add_argument("--realtime", action="store_true", help="run the loop on the wall clock")
     p.add_argument("--config", default=None, help="hardware config: run on that robot")
     p.add_argument(
-        "--obs", default="state", choices=("state", "pixels"), help="policy input (sim backend)"
-    )
-    p.add_argument("--image-size", type=int, default=96, help="camera image side [px]")
+        "--obs", default=None, choices=("state", "pixels", "both"),
+        help="policy input on the sim backend (default: the --policy's; else state)",
+    )  # fmt: skip
+    p.add_argument(
+        "--image-size", type=int, default=None,
+        help="camera image side [px] (default: the --policy's; else "
+        f"{PRESET_IMAGE_SIZE['cpu-pixels']}, as `run --obs pixels`)",
+    )  # fmt: skip
     args = p.parse_args()
 
+    saved, obs, side = None, args.obs or "state", args.image_size
+    if args.policy is not None and not args.expert:
+        try:  # the policy says what the env must give it: cameras and their image side
+            saved, policy_obs, policy_side = load_saved(args.policy)
+        except (OSError, ValueError, ImportError) as exc:  # one line naming the file and the fix
+            p.exit(2, f"{p.prog}: error: {exc}\n")
+        obs, side = args.obs or policy_obs, args.image_size or policy_side
+    side = side or PRESET_IMAGE_SIZE["cpu-pixels"]
     if args.config:
         if args.policy is None:
             p.error("--config needs --policy (train in sim or on robot data first)")
@@ -170,8 +195,8 @@ def main() -> None:
         env = gym.make(
             "OneAct/FrankaSimulated-v0",
             task=args.task,
-            obs_mode=args.obs,
-            image_size=args.image_size,
+            obs_mode=obs,
+            image_size=side,
             realtime=args.realtime,
         )
     with env.unwrapped:
@@ -188,31 +213,25 @@ def main() -> None:
         else:
             from oneact_gym.policies import ActionChunkPolicy
 
-            if args.policy is None:
+            if saved is None:
                 # the weights are in memory once loaded: the folder goes when training is done
                 with tempfile.TemporaryDirectory(prefix="deploy_franka_sim_") as tmp:
-                    saved = train_quick_policy(
+                    folder = train_quick_policy(
                         args.task, args.demos, args.train_steps, Path(tmp),
-                        obs=args.obs, image_size=args.image_size,
+                        obs=obs, image_size=side,
                     )  # fmt: skip
-                    policy = ActionChunkPolicy.load(saved, device="cpu", env=env)
-                what = (
-                    f"{args.obs} policy trained {args.train_steps} steps on {args.demos} demos"
-                )
-            elif args.policy.endswith(".onnx"):  # oneact-gym export POLICY OUT.onnx --format onnx
-                from oneact_gym.policies.onnx_policy import OnnxChunkPolicy
-
-                try:
-                    policy = OnnxChunkPolicy(args.policy)
-                except (OSError, ValueError, ImportError) as exc:
-                    p.exit(2, f"{p.prog}: error: {exc}\n")
-                what = f"ONNX policy {args.policy}"
-            else:  # load checks the policy's files, and its spaces against the env's
-                try:
-                    policy = ActionChunkPolicy.load(args.policy, device="cpu", env=env)
-                except (OSError, ValueError) as exc:  # one line naming the file and the fix
-                    p.exit(2, f"{p.prog}: error: {exc}\n")
-                what = f"policy {args.policy}"
+                    policy = ActionChunkPolicy.load(folder, device="cpu", env=env)
+                what = f"{obs} policy trained {args.train_steps} steps on {args.demos} demos"
+            else:
+                policy = saved
+                check = getattr(policy, "check_env", None)
+                try:  # ours checks its spaces against the env's (ONNX files are checked by shape)
+                    if check is not None:
+                        check(env)
+                except ValueError as exc:
+                    p.exit(2, f"{p.prog}: error: {args.policy}: {exc}\n")
+                kind = "ONNX policy" if args.policy.endswith(".onnx") else "policy"
+                what = f"{kind} {args.policy} ({obs}{f', {side} px' if obs == 'pixels' else ''})"
             result = run_policy(env, policy, args.episodes, args.mode)
     where = "real robot" if args.config else "simulated backend"
     print(

@@ -316,3 +316,31 @@ def test_deploy_example_drives_a_camera_policy_through_frankaenv(tmp_path):
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     assert "pixels policy trained 2 steps on 2 demos on FrankaEnv (simulated backend" in r.stdout
+
+
+def test_deploy_example_builds_the_env_a_saved_camera_policy_reads(tmp_path):
+    """A saved camera policy sets the env's input and image side (what `run --obs pixels`
+    writes deploys with `--policy` alone); an override that does not fit is one line, exit 2."""
+    import importlib.util
+    from pathlib import Path
+
+    example = Path(__file__).parents[1] / "examples" / "deploy_franka_sim.py"
+    spec = importlib.util.spec_from_file_location("deploy_franka_sim", example)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    folder = mod.train_quick_policy("push", 2, 2, tmp_path, progress=False, obs="pixels",
+                                    image_size=32)  # fmt: skip
+
+    def deploy(*extra):
+        return subprocess.run(
+            [sys.executable, str(example), "--policy", str(folder), "--episodes", "1", *extra],
+            capture_output=True, text=True, timeout=600, cwd=tmp_path,
+        )  # fmt: skip
+
+    r = deploy()
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"policy {folder} (pixels, 32 px) on FrankaEnv (simulated backend" in r.stdout
+    bad = deploy("--image-size", "48")
+    assert bad.returncode == 2
+    err = [ln for ln in bad.stderr.splitlines() if "deploy_franka_sim.py: error:" in ln]
+    assert len(err) == 1 and "image_size=32" in err[0], bad.stderr[-2000:]
