@@ -11,6 +11,11 @@ Then plain chunking (and adaptive+reset) on the main job's 50 scenes.
 
     python benchmarks/encoder_swap.py --data DP --encoder-from M0 --seed 1 --freeze --out swap_s1
 
+``--whole`` goes on from ``--encoder-from``'s whole network (its head too) instead: with
+``--freeze --cache-shifts 8`` a two-stage schedule, end to end for the source's steps and then
+``--steps`` more on the frozen encoder's cached keypoints (a fresh optimiser; the preset's
+learning rate is constant).
+
 Resumable: run the same command again and training continues from ``OUT/train``'s checkpoint
 (a finished run only prints its rows). Writes ``OUT/model`` (the policy at the last step),
 ``OUT/curve.csv`` (success per mode) and ``OUT/episodes.csv`` (per scene).
@@ -25,6 +30,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import oneact_gym  # noqa: F401  (registers the envs; before torch)
@@ -32,14 +38,20 @@ import oneact_gym  # noqa: F401  (registers the envs; before torch)
 MODES = ("none", "adaptive+reset")
 
 
-def build(ds, seed: int, source: Path, freeze: bool, cache_shifts: int = 0, overrides=None):
+def build(ds, seed: int, source: Path, freeze: bool, cache_shifts: int = 0, overrides=None,
+          whole: bool = False):  # fmt: skip
     """The seed's fresh policy with ``source``'s encoder weights (frozen with ``freeze``; then
     ``cache_shifts`` keypoint versions per frame are cached, 0: the encoder runs each batch);
-    ``overrides``: ACTConfig fields changed from ``cpu-pixels`` (e.g. the donor's backbone)."""
+    ``overrides``: ACTConfig fields changed from ``cpu-pixels`` (e.g. the donor's backbone).
+    With ``whole``, ``source`` itself (encoder and the rest), to be trained on."""
     from oneact_gym.policies import ActionChunkPolicy
     from oneact_gym.policies.feature_cache import copy_encoder
 
     frozen = {"freeze_encoder": True, "feature_cache_shifts": cache_shifts} if freeze else {}
+    if whole:  # go on from the source's whole network, its own config with the freeze
+        policy = ActionChunkPolicy.load(source, device="cpu")
+        policy.config = replace(policy.config, **frozen)
+        return policy
     policy = ActionChunkPolicy.from_dataset(ds, preset="cpu-pixels", device="cpu", seed=seed,
                                             **{**(overrides or {}), **frozen})  # fmt: skip
     copy_encoder(policy, ActionChunkPolicy.load(source, device="cpu"))
@@ -57,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache-shifts", type=int, default=0,
                         help="with --freeze: keypoint versions cached per frame (0: no cache, "
                              "the encoder runs on every batch, as in the first swap runs)")
+    parser.add_argument("--whole", action="store_true",
+                        help="go on training the source's whole network (its head too), not a "
+                             "fresh one with its encoder: with --freeze, a two-stage schedule")
     parser.add_argument("--image-size", type=int, default=64)
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=JSON",
@@ -74,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         overrides = {k: json.loads(v) for k, v in (kv.split("=", 1) for kv in args.set)}
     except ValueError as exc:
         parser.error(f"--set: {exc}")
+    if args.whole and overrides:
+        parser.error("--whole trains the source's own config: leave out --set")
     if args.cache_shifts and not args.freeze:
         parser.error("--cache-shifts caches a frozen encoder's keypoints: add --freeze")
     from oneact_gym.evaluation import evaluate_success
@@ -83,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     from oneact_gym.tasks import EVAL_SEED, TASKS
     from oneact_gym.wrappers import TemporalEnsembleWrapper
 
-    tag = f"encoder of {args.encoder_from.name}{', frozen' if args.freeze else ''}"
+    what = "whole network" if args.whole else "encoder"
+    tag = f"{what} of {args.encoder_from.name}{', frozen' if args.freeze else ''}"
     tag += f", {args.cache_shifts} cached versions" if args.cache_shifts else ""
     curve = args.out / "curve.csv"
     if not curve.exists():
@@ -94,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             train_dir = args.out / "train"
             policy = build(ds, args.seed, args.encoder_from, args.freeze, args.cache_shifts,
-                           overrides)  # fmt: skip
+                           overrides, whole=args.whole)  # fmt: skip
             t0 = time.perf_counter()
             # the settings of steps_curve.py's runs (ensure_policy): the last weights are kept
             policy.learn(ds, args.steps, progress_bar=False, tensorboard_log=None,

@@ -43,7 +43,11 @@ def _encoder(policy) -> dict[str, torch.Tensor]:
      ("cpu-pixels", {"freeze_encoder": 1}, "freeze_encoder must be true or false"),
      ("cpu-pixels", {"feature_cache_shifts": -1}, "feature_cache_shifts must be an integer in 0"),
      ("cpu-pixels", {"feature_cache_shifts": 65}, "feature_cache_shifts must be an integer in 0"),
-     ("cpu-pixels", {"feature_cache_shifts": 2.0}, "feature_cache_shifts must be an integer")],
+     ("cpu-pixels", {"feature_cache_shifts": 2.0}, "feature_cache_shifts must be an integer"),
+     ("cpu-pixels", {"freeze_encoder_at": -1}, "freeze_encoder_at must be a step >= 0"),
+     ("cpu-pixels", {"freeze_encoder_at": True}, "freeze_encoder_at must be a step >= 0"),
+     ("cpu", {"freeze_encoder_at": 10}, "freeze_encoder_at freezes the camera encoder mid-run"),
+     ("cpu-pixels", {"freeze_encoder_at": 10, "freeze_encoder": True}, "both set")],
 )  # fmt: skip
 def test_the_fields_are_checked(preset, fields, match):
     cams = () if preset == "cpu" else CAMS
@@ -123,6 +127,40 @@ def test_training_with_a_frozen_encoder(pixel_ds, tmp_path, capsys):
     again = pixel_policy(pixel_ds, random_shift=2, freeze_encoder=True, feature_cache_shifts=4)
     again.learn(pixel_ds, 5, out_dir=tmp_path / "r", resume=True, **QUIET)
     np.testing.assert_array_equal(again.predict_chunk(obs), p.predict_chunk(obs))
+
+
+def test_a_two_stage_run_freezes_its_encoder_mid_run(pixel_ds, tmp_path, capsys):
+    """``freeze_encoder_at``: the encoder trains until that step, then stays as it was while
+    the rest trains on the keypoints cached at that step; a run stopped in either stage
+    resumes to the weights of an uninterrupted one."""
+    two = dict(random_shift=2, freeze_encoder_at=3, feature_cache_shifts=4)
+    at3 = pixel_policy(pixel_ds, **two)
+    at3.learn(pixel_ds, 3, **QUIET)  # the first stage only: nothing is frozen yet
+    assert not at3.model.encoder_frozen
+    p = pixel_policy(pixel_ds, **two)
+    before = _encoder(p)
+    p.learn(pixel_ds, 9, verbose=True, **QUIET)
+    out = capsys.readouterr().out
+    assert "step 3: the camera encoder is frozen" in out
+    assert "for the 3 end-to-end steps; then 6 steps on the frozen encoder" in out  # cost lines
+    assert "on the frozen encoder's cached keypoints from step 3: ~" in out
+    assert "cached the frozen encoder's keypoints: 48 frames x 4 versions" in out
+    assert p.model.encoder_frozen
+    enc3, rest3 = _split(at3)
+    enc6, rest6 = _split(p)
+    assert any(not torch.equal(before[k], enc3[k]) for k in enc3)  # stage 1 trains it
+    # batch-norm running statistics would move in train mode: every tensor stays
+    assert all(torch.equal(enc3[k], enc6[k]) for k in enc3)
+    assert any(not torch.equal(rest3[k], rest6[k]) for k in rest3)  # the rest goes on
+
+    obs = camera_obs(pixel_ds, [0, 7])
+    for stop in (2, 3, 4):  # before, at and after the freeze
+        folder = tmp_path / f"stop{stop}"
+        half = pixel_policy(pixel_ds, **two)
+        half.learn(pixel_ds, stop, out_dir=folder, checkpoint_every=1, **QUIET)
+        again = pixel_policy(pixel_ds, **two)
+        again.learn(pixel_ds, 9, out_dir=folder, resume=True, **QUIET)
+        np.testing.assert_array_equal(again.predict_chunk(obs), p.predict_chunk(obs))
 
 
 def test_without_the_cache_the_frozen_encoder_runs_on_each_batch(pixel_ds, capsys):

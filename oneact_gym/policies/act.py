@@ -369,6 +369,11 @@ class ACTModel(nn.Module):
             module.eval()
         self._encoder_frozen = True
 
+    @property
+    def encoder_frozen(self) -> bool:
+        """Whether :meth:`freeze_encoder` was called."""
+        return getattr(self, "_encoder_frozen", False)
+
     def train(self, mode: bool = True) -> ACTModel:
         """``nn.Module.train``; a frozen encoder (:meth:`freeze_encoder`) stays in eval mode."""
         super().train(mode)

@@ -424,6 +424,8 @@ class ProgressCallback(BaseCallback):
         self._bar: Any = None
         self._t0 = 0.0
         self._estimated = False
+        self._stage_t0: float | None = None  # timing the second stage of freeze_encoder_at
+        self._stage_from = 0
 
     def on_training_start(self) -> None:
         s = self.state
@@ -449,27 +451,50 @@ class ProgressCallback(BaseCallback):
             if s.logged is not None:
                 self._bar.set_postfix(l1=f"{s.logged['l1']:.4f}", kl=f"{s.logged['kl']:.3f}")
             self._bar.update(1)
-        done = s.step - s.start_step
-        if (
-            self.verbose
-            and not self._estimated
-            and (done >= _ESTIMATE_AFTER or s.step == s.total_steps)
-        ):
-            self._estimated = True
-            per_step = (time.perf_counter() - self._t0) / done
-            todo = s.total_steps - s.start_step
-            n_params = sum(p.numel() for p in s.policy.model.parameters())
-            import torch
-
-            dev = s.policy.device
-            n = torch.get_num_threads()
-            on = f"{dev} ({n} thread{'s' if n != 1 else ''})" if dev.type == "cpu" else str(dev)
+        if not self.verbose:
+            return True
+        at = getattr(s.policy.config, "freeze_encoder_at", 0)
+        if at and s.step == at + 1 and at >= s.start_step:
+            # the second stage of a two-stage run: time its steps from here (after the cache)
+            self._stage_t0, self._stage_from = time.perf_counter(), s.step
+        if self._stage_t0 is not None and s.step - self._stage_from == _ESTIMATE_AFTER:
+            per_step = (time.perf_counter() - self._stage_t0) / _ESTIMATE_AFTER
+            todo = s.total_steps - at
             self._say(
-                f"training ACT on {on}: inputs {describe_inputs(s.policy)}, "
-                f"{n_params / 1e6:.2f} M parameters, batch {s.policy.config.batch_size}; "
-                f"~{per_step:.2g} s/step -> ~{duration(per_step * todo)} for {todo} steps"
+                f"on the frozen encoder's cached keypoints from step {at}: ~{per_step:.2g} "
+                f"s/step -> ~{duration(per_step * todo)} for those {todo} steps"
             )
+            self._stage_t0 = None
+        done = s.step - s.start_step
+        if not self._estimated and (done >= _ESTIMATE_AFTER or s.step == s.total_steps):
+            self._estimated = True
+            self._say(self._cost_line(time.perf_counter() - self._t0, done, at))
         return True
+
+    def _cost_line(self, elapsed: float, done: int, at: int) -> str:
+        """What the run will cost, from its first ``done`` steps (``elapsed`` s)."""
+        s = self.state
+        assert s is not None
+        import torch
+
+        per_step = elapsed / done
+        todo = s.total_steps - s.start_step
+        n_params = sum(p.numel() for p in s.policy.model.parameters())
+        dev = s.policy.device
+        n = torch.get_num_threads()
+        on = f"{dev} ({n} thread{'s' if n != 1 else ''})" if dev.type == "cpu" else str(dev)
+        line = (
+            f"training ACT on {on}: inputs {describe_inputs(s.policy)}, "
+            f"{n_params / 1e6:.2f} M parameters, batch {s.policy.config.batch_size}; "
+        )
+        if s.start_step < at < s.total_steps:  # two stages: the second one is timed later
+            first = at - s.start_step
+            return line + (
+                f"~{per_step:.2g} s/step -> ~{duration(per_step * first)} for the {first} "
+                f"end-to-end steps; then {s.total_steps - at} steps on the frozen encoder "
+                f"(freeze_encoder_at={at}), timed when they start"
+            )
+        return line + f"~{per_step:.2g} s/step -> ~{duration(per_step * todo)} for {todo} steps"
 
     def on_training_end(self) -> None:
         s = self.state

@@ -140,6 +140,12 @@ class ACTConfig:
             network trains on its output. With keypoint tokens the keypoints of every frame are
             computed once, before the first step (:mod:`oneact_gym.policies.feature_cache`),
             and training reads them instead of the images. Needs cameras.
+        freeze_encoder_at: a two-stage schedule in one run: the camera encoder trains end to
+            end with the rest until this step, then it is frozen (as ``freeze_encoder`` does)
+            and the rest trains on for the remaining steps, on the cached keypoints with
+            keypoint tokens. 0 = off. Needs cameras; not with ``freeze_encoder`` (frozen from
+            the first step) or under ``torchrun`` (DDP reduces the same parameters at every
+            step).
         feature_cache_shifts: versions of each frame's keypoints in that cache: the unshifted
             image and ``feature_cache_shifts - 1`` randomly shifted copies (``random_shift``
             px), one drawn per training sample, so the frozen encoder keeps the shift
@@ -189,6 +195,7 @@ class ACTConfig:
     aux_scene_weight: float = 0.0
     pretrain_steps: int = 0
     freeze_encoder: bool = False
+    freeze_encoder_at: int = 0
     feature_cache_shifts: int = 8
     rtc_max_prefix: int = 0
     rtc_prefix_dropout: float = 0.0
@@ -364,7 +371,7 @@ class ACTConfig:
                 )
 
     def _check_frozen_encoder(self) -> None:
-        """``freeze_encoder`` and ``feature_cache_shifts``."""
+        """``freeze_encoder``, ``freeze_encoder_at`` and ``feature_cache_shifts``."""
         n = self.feature_cache_shifts
         if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= MAX_CACHE_SHIFTS:
             raise ValueError(
@@ -375,6 +382,19 @@ class ACTConfig:
             raise ValueError(
                 "freeze_encoder keeps the camera encoder fixed: it needs cameras (a state "
                 "policy has no encoder to freeze)"
+            )
+        at = self.freeze_encoder_at
+        if not isinstance(at, int) or isinstance(at, bool) or at < 0:
+            raise ValueError(f"freeze_encoder_at must be a step >= 0 (0: off), got {at!r}")
+        if at and not self.cameras:
+            raise ValueError(
+                "freeze_encoder_at freezes the camera encoder mid-run: it needs cameras (a "
+                "state policy has no encoder to freeze)"
+            )
+        if at and self.freeze_encoder:
+            raise ValueError(
+                "freeze_encoder_at and freeze_encoder both set: freeze_encoder freezes the "
+                "encoder from the first step; set one of them"
             )
 
     # ------------------------------------------------------------------ (de)serialisation

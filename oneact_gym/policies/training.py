@@ -321,8 +321,31 @@ def _start_state(
             torch.cuda.manual_seed_all(seed)
     state.start_step = state.step
     state.last_val = state.best_val
+    if _frozen_at(cfg, state.step):
+        # a two-stage run resumed in its second stage: the optimiser above holds the encoder's
+        # parameters (as it did when the run froze them), which now get no gradients
+        policy.model.freeze_encoder()
     state.feature_cache = _feature_cache(policy, ds, seed, settings)
     return state
+
+
+def _frozen_at(cfg: Any, step: int) -> bool:
+    """Whether a two-stage run (``freeze_encoder_at``) has frozen its encoder by ``step``."""
+    at = getattr(cfg, "freeze_encoder_at", 0)
+    return bool(at) and step >= at
+
+
+def _freeze_mid_run(state: TrainState, settings: TrainSettings) -> None:
+    """The second stage of ``freeze_encoder_at``: freeze the encoder, drop its gradients and
+    cache its keypoints from the weights it has now."""
+    policy = state.policy
+    policy.model.freeze_encoder()
+    for module in policy.model.encoder_modules():
+        for p in module.parameters():
+            p.grad = None
+    if settings.is_verbose:
+        print(f"step {state.step}: the camera encoder is frozen (freeze_encoder_at)", flush=True)
+    state.feature_cache = _feature_cache(policy, state.dataset, state.seed, settings)
 
 
 @contextlib.contextmanager
@@ -344,7 +367,8 @@ def _feature_cache(
     (:mod:`~oneact_gym.policies.feature_cache`), built from the weights training starts from
     (a resumed run's included); ``None`` where the encoder trains or no cache is asked for."""
     cfg = policy.config
-    if not (cfg.freeze_encoder and cfg.feature_cache_shifts and policy.model.keypoints is not None):
+    frozen = cfg.freeze_encoder or getattr(policy.model, "encoder_frozen", False)
+    if not (frozen and cfg.feature_cache_shifts and policy.model.keypoints is not None):
         return None
     n = int(ds.images.shape[0]) if ds.images is not None else 0
     t0 = time.perf_counter()
@@ -556,6 +580,8 @@ def _run(
             policy.model.train()
             interval = _Interval()
             while state.step < state.total_steps and stop.signum is None:
+                if _frozen_at(cfg, state.step) and not policy.model.encoder_frozen:
+                    _freeze_mid_run(state, settings)
                 _update(state, params, max_norm, ddp)
                 interval.add(state.losses, state.grad_norm)
                 state.logged = None
@@ -625,6 +651,12 @@ def train(
     settings = settings if settings is not None else TrainSettings()
     ddp = from_env()  # a torchrun rank: see oneact_gym.policies.distributed
     if ddp is not None:
+        if getattr(policy.config, "freeze_encoder_at", 0):
+            raise ValueError(
+                "freeze_encoder_at stops the encoder's gradients mid-run, which torchrun's "
+                "DistributedDataParallel does not allow: train on one process, or freeze "
+                "from the start (freeze_encoder with the encoder of a trained policy)"
+            )
         settings = ddp.rank_settings(settings)
         eval_env = eval_env if ddp.is_main else None
     if not _is_int(total_steps) or total_steps < 0:
