@@ -46,8 +46,7 @@ def _encoder(policy) -> dict[str, torch.Tensor]:
      ("cpu-pixels", {"feature_cache_shifts": 2.0}, "feature_cache_shifts must be an integer"),
      ("cpu-pixels", {"freeze_encoder_at": -1}, "freeze_encoder_at must be a step >= 0"),
      ("cpu-pixels", {"freeze_encoder_at": True}, "freeze_encoder_at must be a step >= 0"),
-     ("cpu", {"freeze_encoder_at": 10}, "freeze_encoder_at freezes the camera encoder mid-run"),
-     ("cpu-pixels", {"freeze_encoder_at": 10, "freeze_encoder": True}, "both set")],
+     ("cpu", {"freeze_encoder_at": 10}, "freeze_encoder_at freezes the camera encoder mid-run")],
 )  # fmt: skip
 def test_the_fields_are_checked(preset, fields, match):
     cams = () if preset == "cpu" else CAMS
@@ -161,6 +160,24 @@ def test_a_two_stage_run_freezes_its_encoder_mid_run(pixel_ds, tmp_path, capsys)
         again = pixel_policy(pixel_ds, **two)
         again.learn(pixel_ds, 9, out_dir=folder, resume=True, **QUIET)
         np.testing.assert_array_equal(again.predict_chunk(obs), p.predict_chunk(obs))
+
+
+def test_torchrun_refuses_a_run_that_crosses_the_freeze(pixel_ds):
+    """DDP reduces the same parameters at every step: a run whose steps cross
+    ``freeze_encoder_at`` is refused before it starts; one that ends before it, one resumed
+    past it, and ``freeze_encoder`` (frozen from the start) are not."""
+    from types import SimpleNamespace
+
+    from oneact_gym.policies.training import _check_two_stage_under_ddp
+
+    p = pixel_policy(pixel_ds, freeze_encoder_at=3)
+    with pytest.raises(ValueError, match="freeze_encoder_at=3 stops the encoder's gradients"):
+        _check_two_stage_under_ddp(p, 5, None)
+    _check_two_stage_under_ddp(p, 3, None)
+    _check_two_stage_under_ddp(p, 9, SimpleNamespace(state={"step": 4}))
+    both = pixel_policy(pixel_ds, freeze_encoder_at=3, freeze_encoder=True)
+    assert both.config.two_stage_at == 0
+    _check_two_stage_under_ddp(both, 5, None)
 
 
 def test_without_the_cache_the_frozen_encoder_runs_on_each_batch(pixel_ds, capsys):

@@ -453,7 +453,7 @@ class ProgressCallback(BaseCallback):
             self._bar.update(1)
         if not self.verbose:
             return True
-        at = getattr(s.policy.config, "freeze_encoder_at", 0)
+        at = getattr(s.policy.config, "two_stage_at", 0)
         if at and s.step == at + 1 and at >= s.start_step:
             # the second stage of a two-stage run: time its steps from here (after the cache)
             self._stage_t0, self._stage_from = time.perf_counter(), s.step

@@ -143,9 +143,9 @@ class ACTConfig:
         freeze_encoder_at: a two-stage schedule in one run: the camera encoder trains end to
             end with the rest until this step, then it is frozen (as ``freeze_encoder`` does)
             and the rest trains on for the remaining steps, on the cached keypoints with
-            keypoint tokens. 0 = off. Needs cameras; not with ``freeze_encoder`` (frozen from
-            the first step) or under ``torchrun`` (DDP reduces the same parameters at every
-            step).
+            keypoint tokens. 0 = off. Needs cameras. Moot with ``freeze_encoder`` (frozen from
+            the first step: :attr:`two_stage_at` is then 0). A run under ``torchrun`` whose
+            steps cross it is refused (DDP reduces the same parameters at every step).
         feature_cache_shifts: versions of each frame's keypoints in that cache: the unshifted
             image and ``feature_cache_shifts - 1`` randomly shifted copies (``random_shift``
             px), one drawn per training sample, so the frozen encoder keeps the shift
@@ -391,11 +391,12 @@ class ACTConfig:
                 "freeze_encoder_at freezes the camera encoder mid-run: it needs cameras (a "
                 "state policy has no encoder to freeze)"
             )
-        if at and self.freeze_encoder:
-            raise ValueError(
-                "freeze_encoder_at and freeze_encoder both set: freeze_encoder freezes the "
-                "encoder from the first step; set one of them"
-            )
+
+    @property
+    def two_stage_at(self) -> int:
+        """The step at which training freezes the encoder mid-run (``freeze_encoder_at``);
+        0 where it does not: no such step, or ``freeze_encoder`` freezes it from the start."""
+        return 0 if self.freeze_encoder else self.freeze_encoder_at
 
     # ------------------------------------------------------------------ (de)serialisation
     def to_dict(self) -> dict[str, Any]:
@@ -489,6 +490,11 @@ PRESETS["cpu-pixels"] = dict(
     image_tokens="camera",
     n_keypoints=32,
     random_shift=4,
+    # two stages in one run: end to end for 3000 steps, then the rest on the frozen encoder's
+    # cached keypoints (a third of the step's cost); on 100 push demos 90 / 98 % plain
+    # chunking against 94 / 98 % for 6000 steps end to end (paired: 0 / 2 scenes, p = 0.5;
+    # docs/results.md, "Two stages")
+    freeze_encoder_at=3000,
 )
 
 #: Training steps ``oneact-gym train`` uses when ``--steps`` is not given. ``paper``: the

@@ -331,8 +331,25 @@ def _start_state(
 
 def _frozen_at(cfg: Any, step: int) -> bool:
     """Whether a two-stage run (``freeze_encoder_at``) has frozen its encoder by ``step``."""
-    at = getattr(cfg, "freeze_encoder_at", 0)
+    at = getattr(cfg, "two_stage_at", 0)
     return bool(at) and step >= at
+
+
+def _check_two_stage_under_ddp(
+    policy: TrainablePolicy, total_steps: int, resume_from: Checkpoint | None
+) -> None:
+    """Refuse a ``torchrun`` run whose steps cross ``freeze_encoder_at``: DDP reduces the
+    gradients of the parameters it started with at every step. One resumed past it is fine
+    (the encoder is frozen before DDP starts)."""
+    at = getattr(policy.config, "two_stage_at", 0)
+    start = int(resume_from.state["step"]) if resume_from is not None else 0
+    if start < at < total_steps:
+        raise ValueError(
+            f"freeze_encoder_at={at} stops the encoder's gradients mid-run, which torchrun's "
+            "DistributedDataParallel does not allow: train on one process, set "
+            "freeze_encoder_at=0, or freeze from the start (freeze_encoder=true with the "
+            "encoder of a trained policy)"
+        )
 
 
 def _freeze_mid_run(state: TrainState, settings: TrainSettings) -> None:
@@ -651,17 +668,13 @@ def train(
     settings = settings if settings is not None else TrainSettings()
     ddp = from_env()  # a torchrun rank: see oneact_gym.policies.distributed
     if ddp is not None:
-        if getattr(policy.config, "freeze_encoder_at", 0):
-            raise ValueError(
-                "freeze_encoder_at stops the encoder's gradients mid-run, which torchrun's "
-                "DistributedDataParallel does not allow: train on one process, or freeze "
-                "from the start (freeze_encoder with the encoder of a trained policy)"
-            )
         settings = ddp.rank_settings(settings)
         eval_env = eval_env if ddp.is_main else None
     if not _is_int(total_steps) or total_steps < 0:
         raise ValueError(f"total_steps must be an integer >= 0, got {total_steps!r}")
     total_steps = int(total_steps)
+    if ddp is not None:
+        _check_two_stage_under_ddp(policy, total_steps, resume_from)
     user = make_callback(callback)
     with torch_threads(settings.threads_for(policy)):
         if isinstance(dataset, ChunkDataset):
