@@ -502,7 +502,8 @@ PRESETS["cpu-pixels"] = dict(
 #: ``cpu``: 100 augmented push demos at 98-100 % plain-chunking success, every mode >= 96 %, on
 #: both training seeds (#29; docs/results.md).
 #: ``cpu-pixels``: 100 push demos reach 94 / 98 % plain chunking on two training seeds at 6000
-#: steps, 86 / 92 % at 3000 (#24; ~41 min of training on the idle 2-core VM at 410 ms/step).
+#: steps end to end, 86 / 92 % at 3000, 90 / 98 % with the preset's two stages (3000 end to end,
+#: 3000 on the frozen encoder's cached keypoints; #24, docs/results.md "Two stages").
 PRESET_DEFAULT_STEPS: dict[str, int] = {"paper": 25000, "cpu": 750, "cpu-pixels": 6000}
 
 #: camera image side [px] ``run`` and ``bench`` use with a preset when none is given (others: 96)
