@@ -137,4 +137,4 @@ def test_the_deploy_example_runs_an_onnx_policy(exported, tmp_path):
         capture_output=True, text=True, timeout=300, cwd=tmp_path,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
-    assert f"ONNX policy {path} on FrankaEnv (simulated backend" in r.stdout
+    assert f"ONNX policy {path} (state) on FrankaEnv (simulated backend" in r.stdout
