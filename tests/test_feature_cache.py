@@ -166,18 +166,16 @@ def test_torchrun_refuses_a_run_that_crosses_the_freeze(pixel_ds):
     """DDP reduces the same parameters at every step: a run whose steps cross
     ``freeze_encoder_at`` is refused before it starts; one that ends before it, one resumed
     past it, and ``freeze_encoder`` (frozen from the start) are not."""
-    from types import SimpleNamespace
-
-    from oneact_gym.policies.training import _check_two_stage_under_ddp
+    from oneact_gym.policies.feature_cache import check_two_stage_under_ddp
 
     p = pixel_policy(pixel_ds, freeze_encoder_at=3)
     with pytest.raises(ValueError, match="freeze_encoder_at=3 stops the encoder's gradients"):
-        _check_two_stage_under_ddp(p, 5, None)
-    _check_two_stage_under_ddp(p, 3, None)
-    _check_two_stage_under_ddp(p, 9, SimpleNamespace(state={"step": 4}))
+        check_two_stage_under_ddp(p.config, 0, 5)
+    check_two_stage_under_ddp(p.config, 0, 3)
+    check_two_stage_under_ddp(p.config, 4, 9)  # resumed past the freeze
     both = pixel_policy(pixel_ds, freeze_encoder_at=3, freeze_encoder=True)
     assert both.config.two_stage_at == 0
-    _check_two_stage_under_ddp(both, 5, None)
+    check_two_stage_under_ddp(both.config, 0, 5)
 
 
 def test_without_the_cache_the_frozen_encoder_runs_on_each_batch(pixel_ds, capsys):

@@ -33,7 +33,14 @@ from torch import Tensor
 from oneact_gym.policies.act import ACTModel
 from oneact_gym.policies.dataset import ChunkBatch, ChunkDataset
 
-__all__ = ["ENCODER_PREFIXES", "KeypointCache", "build_keypoint_cache", "copy_encoder"]
+__all__ = [
+    "ENCODER_PREFIXES",
+    "KeypointCache",
+    "build_keypoint_cache",
+    "check_two_stage_under_ddp",
+    "copy_encoder",
+    "frozen_by",
+]
 
 #: state-dict prefixes of the camera encoder's tensors (backbones, spatial-softmax heads)
 ENCODER_PREFIXES = ("backbones.", "keypoints.")
@@ -151,3 +158,28 @@ def build_keypoint_cache(
     finally:
         model.train(was_training)
     return KeypointCache(points=out, offsets=dataset.offsets.clone())
+
+
+def frozen_by(config: Any, step: int) -> bool:
+    """Whether a two-stage run (``ACTConfig.freeze_encoder_at``) has frozen its encoder by
+    ``step``."""
+    at = getattr(config, "two_stage_at", 0)
+    return bool(at) and step >= at
+
+
+def check_two_stage_under_ddp(config: Any, start: int, total_steps: int) -> None:
+    """Refuse a ``torchrun`` run from step ``start`` to ``total_steps`` that crosses
+    ``freeze_encoder_at``: DDP reduces the gradients of the parameters it started with at
+    every step. One resumed past it is fine (the encoder is frozen before DDP starts).
+
+    Raises:
+        ValueError: the run would freeze the encoder mid-run.
+    """
+    at = getattr(config, "two_stage_at", 0)
+    if int(start) < at < total_steps:
+        raise ValueError(
+            f"freeze_encoder_at={at} stops the encoder's gradients mid-run, which torchrun's "
+            "DistributedDataParallel does not allow: train on one process, set "
+            "freeze_encoder_at=0, or freeze from the start (freeze_encoder=true with the "
+            "encoder of a trained policy)"
+        )

@@ -63,7 +63,12 @@ from oneact_gym.policies.devices import (
     torch_threads,
 )
 from oneact_gym.policies.distributed import DistributedTraining, from_env
-from oneact_gym.policies.feature_cache import KeypointCache, build_keypoint_cache
+from oneact_gym.policies.feature_cache import (
+    KeypointCache,
+    build_keypoint_cache,
+    check_two_stage_under_ddp,
+    frozen_by,
+)
 from oneact_gym.policies.pretrain import PretrainResult, pretrain_keypoints
 from oneact_gym.policies.train_state import TrainablePolicy, TrainResult, TrainState
 
@@ -321,35 +326,12 @@ def _start_state(
             torch.cuda.manual_seed_all(seed)
     state.start_step = state.step
     state.last_val = state.best_val
-    if _frozen_at(cfg, state.step):
+    if frozen_by(cfg, state.step):
         # a two-stage run resumed in its second stage: the optimiser above holds the encoder's
         # parameters (as it did when the run froze them), which now get no gradients
         policy.model.freeze_encoder()
     state.feature_cache = _feature_cache(policy, ds, seed, settings)
     return state
-
-
-def _frozen_at(cfg: Any, step: int) -> bool:
-    """Whether a two-stage run (``freeze_encoder_at``) has frozen its encoder by ``step``."""
-    at = getattr(cfg, "two_stage_at", 0)
-    return bool(at) and step >= at
-
-
-def _check_two_stage_under_ddp(
-    policy: TrainablePolicy, total_steps: int, resume_from: Checkpoint | None
-) -> None:
-    """Refuse a ``torchrun`` run whose steps cross ``freeze_encoder_at``: DDP reduces the
-    gradients of the parameters it started with at every step. One resumed past it is fine
-    (the encoder is frozen before DDP starts)."""
-    at = getattr(policy.config, "two_stage_at", 0)
-    start = int(resume_from.state["step"]) if resume_from is not None else 0
-    if start < at < total_steps:
-        raise ValueError(
-            f"freeze_encoder_at={at} stops the encoder's gradients mid-run, which torchrun's "
-            "DistributedDataParallel does not allow: train on one process, set "
-            "freeze_encoder_at=0, or freeze from the start (freeze_encoder=true with the "
-            "encoder of a trained policy)"
-        )
 
 
 def _freeze_mid_run(state: TrainState, settings: TrainSettings) -> None:
@@ -597,7 +579,7 @@ def _run(
             policy.model.train()
             interval = _Interval()
             while state.step < state.total_steps and stop.signum is None:
-                if _frozen_at(cfg, state.step) and not policy.model.encoder_frozen:
+                if frozen_by(cfg, state.step) and not policy.model.encoder_frozen:
                     _freeze_mid_run(state, settings)
                 _update(state, params, max_norm, ddp)
                 interval.add(state.losses, state.grad_norm)
@@ -674,7 +656,9 @@ def train(
         raise ValueError(f"total_steps must be an integer >= 0, got {total_steps!r}")
     total_steps = int(total_steps)
     if ddp is not None:
-        _check_two_stage_under_ddp(policy, total_steps, resume_from)
+        check_two_stage_under_ddp(
+            policy.config, resume_from.state["step"] if resume_from else 0, total_steps
+        )
     user = make_callback(callback)
     with torch_threads(settings.threads_for(policy)):
         if isinstance(dataset, ChunkDataset):
