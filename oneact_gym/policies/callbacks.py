@@ -35,6 +35,7 @@ import torch
 from oneact_gym._runs import next_run_dir
 from oneact_gym._text import duration
 from oneact_gym.policies.checkpoint import rng_state, save_checkpoint
+from oneact_gym.policies.feature_cache import crosses_freeze
 from oneact_gym.policies.train_state import TrainablePolicy, TrainState
 
 if TYPE_CHECKING:
@@ -453,8 +454,9 @@ class ProgressCallback(BaseCallback):
             self._bar.update(1)
         if not self.verbose:
             return True
+        two_stages = crosses_freeze(s.policy.config, s.start_step, s.total_steps)
         at = getattr(s.policy.config, "two_stage_at", 0)
-        if at and s.step == at + 1 and at >= s.start_step:
+        if two_stages and s.step == at + 1:
             # the second stage of a two-stage run: time its steps from here (after the cache)
             self._stage_t0, self._stage_from = time.perf_counter(), s.step
         if self._stage_t0 is not None and s.step - self._stage_from == _ESTIMATE_AFTER:
@@ -468,11 +470,12 @@ class ProgressCallback(BaseCallback):
         done = s.step - s.start_step
         if not self._estimated and (done >= _ESTIMATE_AFTER or s.step == s.total_steps):
             self._estimated = True
-            self._say(self._cost_line(time.perf_counter() - self._t0, done, at))
+            self._say(self._cost_line(time.perf_counter() - self._t0, done, two_stages))
         return True
 
-    def _cost_line(self, elapsed: float, done: int, at: int) -> str:
-        """What the run will cost, from its first ``done`` steps (``elapsed`` s)."""
+    def _cost_line(self, elapsed: float, done: int, two_stages: bool) -> str:
+        """What the run will cost, from its first ``done`` steps (``elapsed`` s); a run that
+        crosses ``freeze_encoder_at`` gets the first stage's cost, the second is timed later."""
         s = self.state
         assert s is not None
         import torch
@@ -487,7 +490,8 @@ class ProgressCallback(BaseCallback):
             f"training ACT on {on}: inputs {describe_inputs(s.policy)}, "
             f"{n_params / 1e6:.2f} M parameters, batch {s.policy.config.batch_size}; "
         )
-        if s.start_step < at < s.total_steps:  # two stages: the second one is timed later
+        if two_stages:
+            at = s.policy.config.two_stage_at
             first = at - s.start_step
             return line + (
                 f"~{per_step:.2g} s/step -> ~{duration(per_step * first)} for the {first} "

@@ -39,6 +39,7 @@ __all__ = [
     "build_keypoint_cache",
     "check_two_stage_under_ddp",
     "copy_encoder",
+    "crosses_freeze",
     "frozen_by",
 ]
 
@@ -167,6 +168,12 @@ def frozen_by(config: Any, step: int) -> bool:
     return bool(at) and step >= at
 
 
+def crosses_freeze(config: Any, start: int, total_steps: int) -> bool:
+    """Whether a run from step ``start`` to ``total_steps`` freezes its encoder on the way
+    (``ACTConfig.freeze_encoder_at``): it has both stages."""
+    return int(start) < getattr(config, "two_stage_at", 0) < total_steps
+
+
 def check_two_stage_under_ddp(config: Any, start: int, total_steps: int) -> None:
     """Refuse a ``torchrun`` run from step ``start`` to ``total_steps`` that crosses
     ``freeze_encoder_at``: DDP reduces the gradients of the parameters it started with at
@@ -175,11 +182,10 @@ def check_two_stage_under_ddp(config: Any, start: int, total_steps: int) -> None
     Raises:
         ValueError: the run would freeze the encoder mid-run.
     """
-    at = getattr(config, "two_stage_at", 0)
-    if int(start) < at < total_steps:
+    if crosses_freeze(config, start, total_steps):
         raise ValueError(
-            f"freeze_encoder_at={at} stops the encoder's gradients mid-run, which torchrun's "
-            "DistributedDataParallel does not allow: train on one process, set "
+            f"freeze_encoder_at={config.two_stage_at} stops the encoder's gradients mid-run, "
+            "which torchrun's DistributedDataParallel does not allow: train on one process, set "
             "freeze_encoder_at=0, or freeze from the start (freeze_encoder=true with the "
             "encoder of a trained policy)"
         )

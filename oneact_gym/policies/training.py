@@ -335,13 +335,11 @@ def _start_state(
 
 
 def _freeze_mid_run(state: TrainState, settings: TrainSettings) -> None:
-    """The second stage of ``freeze_encoder_at``: freeze the encoder, drop its gradients and
-    cache its keypoints from the weights it has now."""
+    """The second stage of ``freeze_encoder_at``: freeze the encoder and cache its keypoints
+    from the weights it has now (its last gradients go with the next step's ``zero_grad``,
+    before any optimiser step)."""
     policy = state.policy
     policy.model.freeze_encoder()
-    for module in policy.model.encoder_modules():
-        for p in module.parameters():
-            p.grad = None
     if settings.is_verbose:
         print(f"step {state.step}: the camera encoder is frozen (freeze_encoder_at)", flush=True)
     state.feature_cache = _feature_cache(policy, state.dataset, state.seed, settings)
@@ -366,7 +364,7 @@ def _feature_cache(
     (:mod:`~oneact_gym.policies.feature_cache`), built from the weights training starts from
     (a resumed run's included); ``None`` where the encoder trains or no cache is asked for."""
     cfg = policy.config
-    frozen = cfg.freeze_encoder or getattr(policy.model, "encoder_frozen", False)
+    frozen = getattr(policy.model, "encoder_frozen", False)  # from the start, or mid-run
     if not (frozen and cfg.feature_cache_shifts and policy.model.keypoints is not None):
         return None
     n = int(ds.images.shape[0]) if ds.images is not None else 0
