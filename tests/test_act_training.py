@@ -122,6 +122,26 @@ def test_resume_after_kill_continues_at_the_saved_step(syn, tmp_path):
     assert np.array_equal(pa.predict_chunk(obs), pb.predict_chunk(obs))
 
 
+def test_a_copied_run_folder_resumes_its_tensorboard_log_in_the_copy(syn, tmp_path):
+    """The checkpoint names the log folder it wrote to; a copy of the whole folder, resumed,
+    logs under its own root (the same run name) and leaves the original's events as they were."""
+    import shutil
+
+    _, ds = syn
+    kw = dict(checkpoint_every=5, val_every=5, log_every=1, progress_bar=False, tb_log_name="act")
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    p = ActionChunkPolicy.from_dataset(ds, preset="cpu", device="cpu", seed=1, **TINY)
+    p.learn(ds, 5, out_dir=src / "model", tensorboard_log=src / "runs", **kw)
+    before = sorted(f.name for f in (src / "runs" / "act_1").iterdir())
+    shutil.copytree(src, dst)
+    again = ActionChunkPolicy.from_checkpoint(dst / "model", device="cpu")
+    again.learn(ds, 10, out_dir=dst / "model", resume=True, tensorboard_log=dst / "runs", **kw)
+    assert sorted(f.name for f in (src / "runs" / "act_1").iterdir()) == before
+    assert max(e.step for e in _scalars(src / "runs" / "act_1").Scalars("loss/l1")) == 5
+    assert again.train_result.run_dir == str(dst / "runs" / "act_1")
+    assert max(e.step for e in _scalars(dst / "runs" / "act_1").Scalars("loss/l1")) == 10
+
+
 def test_resume_refuses_other_data_or_config(syn, tmp_path):
     d, ds = syn
     p = ActionChunkPolicy.from_dataset(ds, preset="cpu", device="cpu", **TINY)
