@@ -331,12 +331,12 @@ class CheckpointCallback(BaseCallback):
 
 
 class TensorBoardCallback(BaseCallback):
-    """Logs to ``<log_root>/<name>_<n>`` (a resumed run keeps its folder).
+    """Logs to ``<log_root>/<name>_<n>`` (a resumed run keeps its run name).
 
     A resumed run opens the writer with ``purge_step = step + 1``: events a killed run logged
     after its checkpoint are dropped, the ones at the checkpoint step itself are kept. It logs
-    to its checkpoint's run folder when that lies under ``log_root``, else to the same run name
-    under ``log_root`` (a copied or moved run folder never writes into the original).
+    to its run's name under ``log_root``, never to the folder the checkpoint names (a copied
+    or moved run folder does not write into the original).
     """
 
     def __init__(self, log_root: str | os.PathLike, name: str) -> None:
@@ -350,11 +350,10 @@ class TensorBoardCallback(BaseCallback):
         assert s is not None
         if s.run_dir is None:
             s.run_dir = next_run_dir(self.log_root, self.name)
-        elif Path(s.run_dir).resolve().parent != Path(self.log_root).resolve():
-            # the checkpoint names the log folder of the run it came from: a run folder copied
-            # or moved, or resumed with another root, logs under its own root, same run name,
-            # instead of writing into the original's folder
-            s.run_dir = Path(self.log_root) / Path(s.run_dir).name
+        else:
+            # a resumed run keeps its run name, under this root: the checkpoint's path may be
+            # the folder a copied or moved run came from, which it must not write into
+            s.run_dir = Path(self.log_root) / s.run_dir.name
         s.run_dir.mkdir(parents=True, exist_ok=True)
         purge = s.step + 1 if s.resumed else None
         # TensorBoard, and W&B beside it inside policies.tracking.wandb_tracking (--wandb)
