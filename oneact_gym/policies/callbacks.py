@@ -433,6 +433,7 @@ class ProgressCallback(BaseCallback):
         self._estimated = False
         self._stage_t0: float | None = None  # timing the second stage of freeze_encoder_at
         self._stage_from = 0
+        self._freeze_at = 0  # the step this run freezes its encoder at; 0: one stage
 
     def on_training_start(self) -> None:
         s = self.state
@@ -443,6 +444,8 @@ class ProgressCallback(BaseCallback):
             self._bar = progress(
                 total=s.total_steps, initial=s.step, desc="train ACT", unit="step", leave=False
             )
+        if crosses_freeze(s.policy.config, s.start_step, s.total_steps):
+            self._freeze_at = s.policy.config.two_stage_at
         self._t0 = time.perf_counter()
 
     def _say(self, line: str) -> None:
@@ -460,9 +463,8 @@ class ProgressCallback(BaseCallback):
             self._bar.update(1)
         if not self.verbose:
             return True
-        two_stages = crosses_freeze(s.policy.config, s.start_step, s.total_steps)
-        at = getattr(s.policy.config, "two_stage_at", 0)
-        if two_stages and s.step == at + 1:
+        at = self._freeze_at
+        if at and s.step == at + 1:
             # the second stage of a two-stage run: time its steps from here (after the cache)
             self._stage_t0, self._stage_from = time.perf_counter(), s.step
         if self._stage_t0 is not None and s.step - self._stage_from == _ESTIMATE_AFTER:
@@ -476,10 +478,10 @@ class ProgressCallback(BaseCallback):
         done = s.step - s.start_step
         if not self._estimated and (done >= _ESTIMATE_AFTER or s.step == s.total_steps):
             self._estimated = True
-            self._say(self._cost_line(time.perf_counter() - self._t0, done, two_stages))
+            self._say(self._cost_line(time.perf_counter() - self._t0, done))
         return True
 
-    def _cost_line(self, elapsed: float, done: int, two_stages: bool) -> str:
+    def _cost_line(self, elapsed: float, done: int) -> str:
         """What the run will cost, from its first ``done`` steps (``elapsed`` s); a run that
         crosses ``freeze_encoder_at`` gets the first stage's cost, the second is timed later."""
         s = self.state
@@ -496,8 +498,8 @@ class ProgressCallback(BaseCallback):
             f"training ACT on {on}: inputs {describe_inputs(s.policy)}, "
             f"{n_params / 1e6:.2f} M parameters, batch {s.policy.config.batch_size}; "
         )
-        if two_stages:
-            at = s.policy.config.two_stage_at
+        at = self._freeze_at
+        if at:
             first = at - s.start_step
             return line + (
                 f"~{per_step:.2g} s/step -> ~{duration(per_step * first)} for the {first} "
